@@ -1,0 +1,114 @@
+"""The device interface: what the controller sees of a rig, and nothing more.
+
+Every 10 ms tick the backend delivers one :class:`SensorSample` (time, 6 rod
+displacements, 6 chamber pressures, the force-sensor reading) and takes 6 PWM duty
+ratios.  Time base (one rule for the whole project): sample ``k`` is taken at device
+time ``t_k = k * period``; the command sent in answer to sample ``k`` is applied by the
+device from tick ``k + 1`` (the device is the clock; see docs/protocol.md).  A simulated
+backend honours the same rule, so sim and serial runs are the same experiment.
+
+The simulator's ground truth is *not* part of this interface: a backend that has it
+exposes it through :meth:`Backend.ground_truth` for the record and for evaluation only;
+controllers and estimators never call it.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["SensorSample", "AppliedCommand", "Backend", "LinkLost", "SAFE_DUTIES"]
+
+#: Safe state: every coil off, i.e. every chamber vented to the exhaust.
+SAFE_DUTIES = np.zeros(6)
+
+
+class LinkLost(RuntimeError):
+    """The backend lost its device (no valid sample for 3 periods, port closed, ...)."""
+
+
+@dataclass(frozen=True)
+class SensorSample:
+    """One tick of what a real rig measures (SI units).
+
+    Attributes
+    ----------
+    seq : int
+        Tick index ``k`` (device sample counter).
+    t_s : float
+        Device time of the sample, s.
+    rod_m : (6,) ndarray
+        Potentiometer readings, rod displacements of links a..f, m.
+    pressure_Pa : (6,) ndarray
+        Head-chamber pressures, gauge, Pa.
+    force_N : float
+        Evaluation force-sensor reading, N (positive = pushing).  Controllers and
+        estimators must not read it; it is for identification and evaluation.
+    faults : int
+        Device fault flags (0 = none).
+    applied_seq : int
+        Sequence number of the last command the device applied (-1 = none yet).
+    """
+
+    seq: int
+    t_s: float
+    rod_m: np.ndarray
+    pressure_Pa: np.ndarray
+    force_N: float
+    faults: int = 0
+    applied_seq: int = -1
+
+
+@dataclass(frozen=True)
+class AppliedCommand:
+    """What the backend actually applies for a command (after clipping and arming)."""
+
+    seq: int
+    duties: np.ndarray
+    armed: bool = True
+    note: str = ""
+
+
+class Backend(abc.ABC):
+    """A rig, real or simulated (LeRobot-style device class).
+
+    Use as a context manager: ``connect()`` on entry, ``disconnect()`` (which vents every
+    valve) on exit, whatever happened inside.
+    """
+
+    name: str = "abstract"
+    period_s: float = 0.01
+
+    @abc.abstractmethod
+    def connect(self) -> None:
+        """Open the device and arm it (valves still vented until the first command)."""
+
+    @abc.abstractmethod
+    def disconnect(self) -> None:
+        """Vent every valve and release the device.  Safe to call twice."""
+
+    @abc.abstractmethod
+    def get_observation(self) -> SensorSample:
+        """Block until the next sample and return it."""
+
+    @abc.abstractmethod
+    def send_action(self, duties: np.ndarray) -> AppliedCommand:
+        """Queue 6 duty ratios in [0, 1] for the next tick; return what will be applied."""
+
+    def ground_truth(self) -> dict | None:  # pragma: no cover - default
+        """The simulator's truth at the last sample (record/evaluation only); None on hardware."""
+        return None
+
+    def describe(self) -> dict:
+        """Self-description for the record (backend kind, port, parameters)."""
+        return {"backend": self.name, "period_s": self.period_s}
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc):
+        self.disconnect()
+        return False

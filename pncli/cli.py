@@ -1,0 +1,279 @@
+"""The ``pncli`` command line.
+
+Every bad input ends with one line ``error: ...`` on stderr and exit code 2, never a
+traceback.  ``pncli run EXPERIMENT`` follows the run contract of
+:mod:`pncli.experiments.runner`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from pncli import __version__
+from pncli.errors import PncliError
+
+__all__ = ["main", "cli"]
+
+_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+
+
+def _emit_json(obj) -> None:
+    click.echo(json.dumps(obj, indent=2))
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="pncli")
+def cli():
+    """Reproduce Takaiwa & Noritsugu's pneumatic compliance display.
+
+    Runs the paper's experiments on a simulated rig (default) or on a real rig over a
+    serial port, records every run as MCAP under logs/, and draws the paper's figures
+    with pncli's numbers beside the paper's.
+
+    \b
+    Start here:
+      pncli geometry            J^T J at the compliance centre beside Eq. 9
+      pncli run open-loop       a duty pattern on the valves, raw response
+      pncli run step-response   Fig. 8, positioning step responses
+      pncli run all             every experiment, report.md
+      pncli logs                list the runs
+    """
+
+
+# -- geometry --------------------------------------------------------------------------
+@cli.command()
+@click.option("--rig", type=click.Path(), default=None, help="Rig parameter file (default: the packaged rig.toml).")
+@click.option("--fit", is_flag=True, help="Refit a symmetric geometry to Eq. 9 and print it (TOML).")
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+def geometry(rig, fit, as_json):
+    """J^T J at the compliance centre beside the paper's Eq. 9, the centre, the workspace.
+
+    SI units: translational entries are dimensionless, rotational ones m^2/rad^2 (the
+    paper prints mm^2).  The centre's height is above the base joint plane.
+    """
+    from pncli.kinematics.geometry import StewartGeometry, fit_geometry_to_eq9
+    from pncli.plant.params import load_rig
+    r = load_rig(rig)
+    if fit:
+        g, cost = fit_geometry_to_eq9()
+        geo = StewartGeometry(g, r.cylinder.stroke_m)
+        s = geo.summary()
+        if as_json:
+            _emit_json({"geometry": g.__dict__, "cost": cost, **s})
+            return
+        click.echo("[geometry]  # least-squares fit to Eq. 9, centre 4.6 mm above the base joint plane")
+        for k, v in g.__dict__.items():
+            click.echo(f"{k} = {float(v):.7g}")
+        click.echo(f"# cost {cost:.4g}; relative residual of the diagonal: "
+                   + ", ".join(f"{x:+.3f}" for x in s["jtj_rel_residual"]))
+        return
+    geo = StewartGeometry(r.geometry, r.cylinder.stroke_m)
+    s = geo.summary()
+    if as_json:
+        _emit_json(s)
+        return
+    names = ["x", "y", "z", "roll", "pitch", "yaw"]
+    click.echo("J^T J at the compliance centre (diagonal, SI) beside Eq. 9:")
+    click.echo(f"  {'axis':6s} {'pncli':>12s} {'paper':>12s} {'residual':>9s}")
+    for n, a, b, rr in zip(names, s["jtj_diag"], s["paper_jtj_diag"], s["jtj_rel_residual"]):
+        click.echo(f"  {n:6s} {a:12.5g} {b:12.5g} {rr:+9.1%}")
+    click.echo(f"  max off-diagonal ratio |M_ij|/sqrt(M_ii M_jj): {s['max_offdiag_ratio']:.2e}")
+    c = s["compliance_center_mm"]
+    click.echo(f"compliance centre: {c[2]:.3f} mm above the {s['compliance_center_plane']} (paper: 4.6 mm)")
+    click.echo("reachable range of each axis alone (rods inside the stroke):")
+    for n, rg in s["reachable_range"].items():
+        vals = list(rg.values())
+        unit = "mm" if n in ("x", "y", "z") else "deg"
+        sc = 1e3 if unit == "mm" else 57.29578
+        click.echo(f"  {n:6s} {vals[0] * sc:+8.2f} .. {vals[1] * sc:+8.2f} {unit}")
+
+
+# -- run ---------------------------------------------------------------------------------
+def _common_run_options(f):
+    opts = [
+        click.option("--backend", default="sim", show_default=True, metavar="sim|serial",
+                     help="Where to run: the simulated rig or a rig on a serial port."),
+        click.option("--port", default=None, help="Serial device path or socket://host:port (serial backend)."),
+        click.option("--seed", type=int, default=0, show_default=True, help="Seed of the simulator's sensor noise."),
+        click.option("--out", type=click.Path(), default=None, help="Run folder (default: logs/<time>-<experiment>)."),
+        click.option("--config", type=click.Path(), default=None,
+                     help="Experiment file (default: experiments/<experiment>.toml)."),
+        click.option("--rig", type=click.Path(), default=None, help="Rig parameter file."),
+        click.option("--controller", type=click.Path(), default=None, help="Controller parameter file."),
+        click.option("--sensor-calibration", type=click.Path(), default=None,
+                     help="Serial backend: counts -> SI calibration file."),
+        click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout (quiet)."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+class _Progress:
+    """A click progress bar on stderr with ``update`` and ``close``."""
+
+    def __init__(self, total, label):
+        self._bar = click.progressbar(length=max(total, 1), label=label, file=sys.stderr, show_eta=True)
+        self._bar.__enter__()
+
+    def update(self, n):
+        self._bar.update(n)
+
+    def close(self):
+        self._bar.__exit__(None, None, None)
+
+
+def _progress_factory(label):
+    return lambda total: _Progress(total, label)
+
+
+def _run(name, as_json, overrides=None, **kw) -> dict:
+    from pncli.experiments.registry import get_experiment
+    from pncli.experiments.runner import RunOptions, run_experiment
+    cls = get_experiment(name)
+    opts = RunOptions(experiment=name, config=kw.get("config"), overrides=overrides or {},
+                      backend=kw.get("backend", "sim"), port=kw.get("port"), seed=kw.get("seed", 0),
+                      out=kw.get("out"), rig=kw.get("rig"), controller=kw.get("controller"),
+                      sensor_calibration=kw.get("sensor_calibration"), progress=not as_json)
+    summary = run_experiment(cls, opts, _progress_factory(f"{name:>18s}"))
+    return summary
+
+
+def _report(summary: dict, as_json: bool) -> None:
+    if as_json:
+        _emit_json(summary)
+    else:
+        checks = summary.get("checks", [])
+        n_ok = sum(c["passed"] for c in checks)
+        click.echo(f"{summary['experiment']}: {summary['status']}"
+                   + (f" ({summary['reason']})" if summary.get("reason") else "")
+                   + f"; checks {n_ok}/{len(checks)} passed; wall {summary.get('wall_s', 0):.1f} s")
+        for c in checks:
+            click.echo(f"  [{'ok' if c['passed'] else 'FAIL'}] {c['name']} = {c['value']:.4g} (limit {c['op']} {c['limit']:g})")
+        click.echo(f"record: {summary['record']}")
+        for f in summary.get("figures", []):
+            click.echo(f"figure: {f}")
+    if summary.get("status") != "completed":
+        sys.exit(2 if summary.get("status") == "aborted" else 130)
+
+
+@cli.group()
+def run():
+    """Run an experiment of the paper (see `pncli run EXPERIMENT --help`)."""
+
+
+@run.command("step-response")
+@click.option("--axis", default=None, help="Run one axis only: x, y, z, roll, pitch or yaw.")
+@_common_run_options
+def run_step_response(axis, as_json, **kw):
+    """Fig. 8: step responses of x, y, z (a) and roll, pitch, yaw (b) against Eq. 1.
+
+    omega_n = 8.0 rad/s and zeta = 1.0 on every axis but y and theta (2.0), as the paper
+    sets; the step amplitudes are in experiments/step-response.toml.
+    """
+    overrides = {}
+    if axis is not None:
+        if axis not in _AXES:
+            raise PncliError(f"unknown axis {axis!r}; allowed: {', '.join(_AXES)}")
+        overrides["axes"] = [axis]
+    _report(_run("step-response", as_json, overrides, **kw), as_json)
+
+
+@run.command("open-loop")
+@_common_run_options
+def run_open_loop(as_json, **kw):
+    """A duty pattern on every valve, no control: the raw response of the rig."""
+    _report(_run("open-loop", as_json, **kw), as_json)
+
+
+@run.command("all")
+@_common_run_options
+def run_all(as_json, **kw):
+    """Every experiment in order; report.md in its own run folder."""
+    from pncli.experiments.report import run_all as _run_all
+    combined = _run_all(lambda name, out: _run(name, True if as_json else False, out=out,
+                                               **{k: v for k, v in kw.items() if k != "out"}),
+                        Path(kw["out"]) if kw.get("out") else None)
+    if as_json:
+        _emit_json(combined)
+    else:
+        n = sum(c["passed"] for c in combined["checks"])
+        click.echo(f"run all: {n}/{len(combined['checks'])} checks passed; report: {combined['report']}")
+    if not all(c["passed"] for c in combined["checks"]):
+        sys.exit(1)
+
+
+# -- plot ------------------------------------------------------------------------------
+@cli.command()
+@click.argument("log")
+@click.option("--out", type=click.Path(), default=None, help="Folder for the figures (default: beside the record).")
+def plot(log, out):
+    """Regenerate every figure of a run from its record alone (no re-simulation)."""
+    from pncli.experiments.base import ExperimentFile
+    from pncli.experiments.registry import get_experiment
+    from pncli.recorder import open_record
+    from pncli.recorder.runs import resolve_record
+    import tomllib
+    path = resolve_record(log)
+    rd = open_record(path)
+    if rd.truncated:
+        click.echo(f"warning: {rd.warning}", err=True)
+    name = rd.metadata.get("run", {}).get("experiment")
+    cls = get_experiment(name)
+    text = rd.attachments.get("experiment.toml", b"").decode()
+    from pncli.config.schema import build
+    raw = tomllib.loads(text) if text else {}
+    params = build(cls.Params, rd.metadata.get("experiment", {}).get("parameters", {}), str(path), "parameters.")
+    ef = ExperimentFile(path=path, raw=raw, params=params, reference=raw.get("reference", {}),
+                        checks=raw.get("checks", {}), text=text)
+    out_dir = Path(out) if out else path.parent
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for f in cls(ef).figures(rd, out_dir):
+        click.echo(f"figure: {f}")
+
+
+def _register_optional():
+    try:
+        from pncli.recorder.cli import COMMANDS
+        for c in COMMANDS:
+            cli.add_command(c)
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        from pncli.backends.serial.cli import COMMANDS as SCOMMANDS
+        for c in SCOMMANDS:
+            cli.add_command(c)
+    except ImportError:
+        pass
+
+
+_register_optional()
+
+
+def main(argv=None) -> None:
+    """Entry point: one-line errors, exit code 2 on bad input."""
+    try:
+        rv = cli.main(args=argv, prog_name="pncli", standalone_mode=False)
+        sys.exit(rv if isinstance(rv, int) else 0)
+    except click.exceptions.Exit as e:
+        sys.exit(e.exit_code)
+    except click.exceptions.Abort:
+        click.echo("error: aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as e:
+        click.echo(f"error: {e.format_message()}", err=True)
+        sys.exit(2)
+    except PncliError as e:
+        click.echo(f"error: {e}", err=True)
+        sys.exit(e.exit_code)
+    except KeyboardInterrupt:
+        click.echo("error: interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,176 @@
+"""The position control system of Fig. 3 (paper §3.2; reconstruction notes §2).
+
+Per sample, from the sensor sample only:
+
+1. Newton-Raphson forward kinematics of the measured rods -> ``H`` (§3.2).
+2. ``H_d = H_r - K^-1 F_m`` (Eq. 11; ``K^-1 = 0`` for plain position control), kept
+   inside the stroke.
+3. ``sH_d = C1 (H_d - H)`` per task axis, ``C1 = wn^2/(s + 2 zeta wn)``; with an ideal
+   velocity loop this makes ``H = G_r H_d`` (Eq. 1).
+4. ``sL_d = J(H) sH_d`` (Eq. 2).
+5. Velocity loop per link: disturbance observer
+   ``D_hat = Q (A P - (m_n s + b_n) sL)``, ``Q = 1/(1 + T_q s)``, and the phase lead
+   ``C2`` that cancels ``A G_p / (m_n s + b_n)``: ``A P_d = A C2 sL_d + D_hat``.
+6. Pressure loop ``G_p``: duty = valve inverse(P_d) + gain (P_d - P).
+
+The link impedance of Eq. 3-4 follows: ``F_e = I_mp (sL_d - sL)``,
+``I_mp = A G_p C2 (1 - Q G_p)^-1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pncli.backends.base import SensorSample
+from pncli.control.blocks import DiagonalBlock, tf_c1, tf_c2, tf_q, tf_q_nominal, tf_second_order
+from pncli.control.params import ControllerParams
+from pncli.control.valve import duty_for_pressure
+from pncli.errors import KinematicsError
+from pncli.kinematics import _kernels as K
+from pncli.kinematics.geometry import StewartGeometry
+
+__all__ = ["PositionController", "ControlOutput", "DISCRETISATION"]
+
+#: The discretisation of each block (docs/control.md).
+DISCRETISATION = {
+    "G_r": "zoh",        # the model's step response is exact at the samples
+    "C1": "bilinear",
+    "Q": "bilinear",
+    "Q_nominal": "bilinear",
+    "C2": "bilinear",
+}
+
+
+@dataclass
+class ControlOutput:
+    """What one controller step produced (all SI)."""
+
+    duties: np.ndarray
+    h: np.ndarray
+    h_d: np.ndarray
+    h_model: np.ndarray
+    sl_d_m_per_s: np.ndarray
+    sl_m_per_s: np.ndarray
+    p_cmd_Pa: np.ndarray
+    dob_N: np.ndarray
+    fk_iterations: int
+    fk_residual_m: float
+
+
+class PositionController:
+    """Fig. 3 position controller; reads only :class:`SensorSample` objects.
+
+    Parameters
+    ----------
+    cp : ControllerParams
+    geometry : StewartGeometry
+        The rig's nominal kinematics (from the rig owner's geometry).
+    """
+
+    def __init__(self, cp: ControllerParams, geometry: StewartGeometry):
+        self.cp = cp
+        self.geo = geometry
+        dt = cp.period_s
+        self.Gr = DiagonalBlock([tf_second_order(w, z) for w, z in zip(cp.wn_rad_per_s, cp.zeta)], dt,
+                                DISCRETISATION["G_r"], "G_r")
+        self.C1 = DiagonalBlock([tf_c1(w, z) for w, z in zip(cp.wn_rad_per_s, cp.zeta)], dt,
+                                DISCRETISATION["C1"], "C1")
+        self.Q = DiagonalBlock([tf_q(cp.T_q_s)] * 6, dt, DISCRETISATION["Q"], "Q")
+        self.QN = DiagonalBlock([tf_q_nominal(cp.T_q_s, cp.m_n_kg, cp.b_n_N_s_per_m)] * 6, dt,
+                                DISCRETISATION["Q_nominal"], "Q (m_n s + b_n)")
+        self.C2 = DiagonalBlock([tf_c2(cp.m_n_kg, cp.b_n_N_s_per_m, cp.area_m2, cp.T_p_s, cp.T_c_s)] * 6,
+                                dt, DISCRETISATION["C2"], "C2")
+        self.Kinv = np.zeros((6, 6))
+        self._started = False
+        self._pi = np.zeros(6)
+        self.h = np.zeros(6)
+        self._l_prev = None
+
+    # -- configuration ---------------------------------------------------------------
+    def set_compliance(self, Kinv: np.ndarray) -> None:
+        """Set ``K^-1`` of Eq. 11 (6x6, m/N and rad/(N m)); zero for position control."""
+        self.Kinv = np.asarray(Kinv, float).reshape(6, 6)
+
+    def _start(self, sample: SensorSample, h_ref):
+        l = sample.rod_m
+        fk = self.geo.forward(l, np.zeros(6), tol_m=self.cp.fk_tolerance_m,
+                              max_iter=max(self.cp.fk_max_iterations, 30), strict=True)
+        self.h = fk.h
+        self._l_prev = l.copy()
+        AP = self.cp.area_m2 * sample.pressure_Pa
+        self.Q.reset(AP - (self.cp.spring_preload_N + self.cp.spring_rate_N_per_m * l))
+        self.QN.reset(np.zeros(6))
+        self.C2.reset(np.zeros(6))
+        self.C1.reset(np.zeros(6))
+        self.Gr.reset(self.h)
+        self._started = True
+
+    def clamp_to_stroke(self, h_d: np.ndarray) -> np.ndarray:
+        """Pull ``h_d`` toward home until every rod is inside the stroke by the margin."""
+        m = self.cp.stroke_margin_m
+        if self.geo.in_stroke(h_d, m):
+            return h_d
+        lo, hi = 0.0, 1.0
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            if self.geo.in_stroke(h_d * mid, m):
+                lo = mid
+            else:
+                hi = mid
+        return h_d * lo
+
+    def _pressure_loop(self, p_cmd, p_meas):
+        """G_p: valve inverse feed-forward plus PI on the pressure error, anti-windup.
+
+        The integral makes ``G_p(0) = 1`` despite the valve model's error and the PWM
+        ripple at the sampling phase; without it ``1 - Q G_p`` keeps no zero at ``s = 0``
+        and the position loop loses its integral action (static error).  The integrator
+        is frozen while the duty is saturated in the direction of the error.
+        """
+        cp = self.cp
+        e = p_cmd - p_meas
+        base = duty_for_pressure(p_cmd, cp) + cp.pressure_gain_per_Pa * e
+        trial = self._pi + cp.pressure_gain_per_Pa * cp.period_s / cp.pressure_integral_time_s * e
+        duty = base + trial
+        sat_hi = (duty > 1.0) & (e > 0)
+        sat_lo = (duty < 0.0) & (e < 0)
+        self._pi = np.where(sat_hi | sat_lo, self._pi, trial)
+        return np.clip(base + self._pi, 0.0, 1.0)
+
+    # -- one sample --------------------------------------------------------------------
+    def step(self, sample: SensorSample, h_ref, f_m=None) -> ControlOutput:
+        """One control period: sensor sample in, 6 duty ratios out.
+
+        ``h_ref`` is ``H_r`` (6,), ``f_m`` the estimated force at the origin for Eq. 11
+        (None: position control).
+        """
+        cp = self.cp
+        h_ref = np.asarray(h_ref, float)
+        if not self._started:
+            self._start(sample, h_ref)
+        l = sample.rod_m
+        h, it, res, ok = K.fk_newton(l + self.geo.L0, self.h, self.geo.base, self.geo.plat,
+                                     cp.fk_tolerance_m, cp.fk_max_iterations)
+        if not ok:
+            raise KinematicsError(f"forward kinematics did not converge at t = {sample.t_s:.3f} s "
+                                  f"(residual {res:.3g} m after {it} iterations)")
+        self.h = h
+        h_d = h_ref if f_m is None else h_ref - self.Kinv @ np.asarray(f_m, float)
+        h_d = self.clamp_to_stroke(h_d)
+        h_model = self.Gr.step(h_d)
+        shd = self.C1.step(h_d - h)
+        J = K.hand_jacobian(h, self.geo.base, self.geo.plat)
+        sld = J @ shd
+        v = (l - self._l_prev) / cp.period_s
+        self._l_prev = l.copy()
+        AP = cp.area_m2 * sample.pressure_Pa
+        f_spring = cp.spring_preload_N + cp.spring_rate_N_per_m * l  # known part (0 if not compensated)
+        dob = self.Q.step(AP - f_spring) - self.QN.step(v)
+        p_ff = self.C2.step(sld)
+        p_cmd = np.clip(p_ff + (dob + f_spring) / cp.area_m2, 0.0, cp.supply_gauge_Pa)
+        duty = self._pressure_loop(p_cmd, sample.pressure_Pa)
+        return ControlOutput(duties=duty, h=h.copy(), h_d=h_d.copy(), h_model=h_model, sl_d_m_per_s=sld,
+                             sl_m_per_s=v, p_cmd_Pa=p_cmd, dob_N=dob, fk_iterations=int(it),
+                             fk_residual_m=float(res))

@@ -1,0 +1,118 @@
+"""What every experiment shares: its declaration file, its lifecycle, its result.
+
+An experiment is a class with
+
+- ``name`` and a ``Params`` dataclass (typed parameters with units and bounds),
+- :meth:`Experiment.validate` (refuses bad input before anything is created),
+- :meth:`Experiment.execute` (drives the backend through a :class:`Session`),
+- :meth:`Experiment.analyse` (metrics and checks from the *record*),
+- :meth:`Experiment.figures` (PNG figures from the *record*; ``pncli plot`` calls the same).
+
+The runner (:mod:`pncli.experiments.runner`) owns start-up, the tick loop and the
+shut-down in a ``finally`` that vents the valves.
+
+The experiment file has three tables: ``[parameters]`` (the ``Params``), ``[reference]``
+(the paper's values, free-form, for the report) and ``[checks]`` (thresholds, numbers).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pncli.config.schema import build, load_toml
+from pncli.errors import ConfigError
+
+__all__ = ["Experiment", "ExperimentFile", "Check", "load_experiment_file", "experiments_dir"]
+
+
+def experiments_dir() -> Path:
+    """The project's ``experiments/`` folder (next to the package, or the current directory's)."""
+    here = Path(__file__).resolve().parents[2] / "experiments"
+    if here.is_dir():
+        return here
+    return Path.cwd() / "experiments"
+
+
+@dataclass(frozen=True)
+class Check:
+    """One pass/fail check of a run (``value`` against ``limit`` with ``op``)."""
+
+    name: str
+    value: float
+    limit: float
+    op: str = "<"
+
+    @property
+    def passed(self) -> bool:
+        v = self.value
+        if v is None or not np.isfinite(v):
+            return False
+        return {"<": v < self.limit, "<=": v <= self.limit, ">": v > self.limit,
+                ">=": v >= self.limit}[self.op]
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "value": None if self.value is None else float(self.value),
+                "limit": float(self.limit), "op": self.op, "passed": bool(self.passed)}
+
+
+@dataclass
+class ExperimentFile:
+    """A loaded experiment file."""
+
+    path: Path
+    raw: dict
+    params: object
+    reference: dict
+    checks: dict
+    text: str = ""
+
+
+def load_experiment_file(path: Path, params_cls, overrides: dict | None = None) -> ExperimentFile:
+    """Load ``path``; ``overrides`` (dotted names under ``parameters``) replace file values."""
+    raw = load_toml(path)
+    where = str(path)
+    unknown = set(raw) - {"parameters", "reference", "checks", "experiment"}
+    if unknown:
+        raise ConfigError(f"{where}: unknown table '{sorted(unknown)[0]}' (allowed: experiment, parameters, reference, checks)")
+    table = dict(raw.get("parameters", {}))
+    for k, v in (overrides or {}).items():
+        table[k] = v
+    params = build(params_cls, table, where, prefix="parameters.")
+    checks = raw.get("checks", {})
+    for k, v in checks.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise ConfigError(f"{where}: 'checks.{k}' must be a finite number")
+    return ExperimentFile(path=Path(path), raw=raw, params=params, reference=raw.get("reference", {}),
+                          checks=checks, text=Path(path).read_text())
+
+
+class Experiment:
+    """Base class of experiments (see the module docstring)."""
+
+    name: str = ""
+    title: str = ""
+    Params: type = object
+
+    def __init__(self, file: ExperimentFile):
+        self.file = file
+        self.p = file.params
+
+    # lifecycle hooks --------------------------------------------------------------
+    def validate(self, ctx) -> None:
+        """Refuse bad parameters (raise PncliError) before the run folder exists."""
+
+    def setup(self, ctx) -> None:
+        """Put external forces and the controller in their initial state."""
+
+    def execute(self, session) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def analyse(self, reader) -> tuple[dict, list[Check]]:
+        return {}, []
+
+    def figures(self, reader, out_dir: Path) -> list[Path]:
+        return []

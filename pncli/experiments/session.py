@@ -1,0 +1,121 @@
+"""The tick loop: backend -> controller -> backend, with the recorder listening.
+
+:class:`Session` is what an experiment's ``execute`` drives: ``session.run(n, ref)``
+advances ``n`` ticks with the reference ``ref(t) -> H_r``.  Each tick it takes one
+sample, steps the controller (and the estimator, when the experiment installed one),
+sends the duties, and records sensors, command, controller internals and, on the
+simulator, the ground truth on its own topics.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from pncli.backends.base import Backend, SensorSample
+from pncli.control.position import PositionController
+from pncli.errors import RunAborted
+
+__all__ = ["Session"]
+
+
+class Session:
+    """Runs ticks and records them.
+
+    Parameters
+    ----------
+    backend, controller, recorder
+        The device, the Fig. 3 controller and the run's :class:`~pncli.recorder.Recorder`.
+    progress : callable or None
+        Called with the number of ticks done after each tick.
+    stroke_guard_m : float
+        Abort (valves vented) if any measured rod goes beyond the stroke by more than this.
+    """
+
+    def __init__(self, backend: Backend, controller: PositionController, recorder, progress=None,
+                 stroke_m: float = 0.015, stroke_guard_m: float = 2e-3):
+        self.backend = backend
+        self.ctl = controller
+        self.rec = recorder
+        self.progress = progress
+        self.stroke_m = stroke_m
+        self.stroke_guard_m = stroke_guard_m
+        self.sample: SensorSample | None = None
+        self.t0_s: float | None = None
+        self.ticks = 0
+        self.estimator = None         # object with .step(sample, out) -> dict for /estimate
+        self.f_m_source = None        # callable() -> f_m for Eq. 11, or None
+        self.on_tick: Callable | None = None
+        self.wall_control_s = 0.0
+
+    @property
+    def t_s(self) -> float:
+        """Time since the session's first sample, s."""
+        return 0.0 if self.sample is None else self.sample.t_s - self.t0_s
+
+    def first(self) -> SensorSample:
+        self.sample = self.backend.get_observation()
+        self.t0_s = self.sample.t_s
+        return self.sample
+
+    def run(self, n_ticks: int, ref: Callable[[float], np.ndarray]) -> None:
+        """Advance ``n_ticks`` ticks with ``H_r = ref(t)`` (t since the session start, s)."""
+        if self.sample is None:
+            self.first()
+        rec = self.rec
+        for _ in range(n_ticks):
+            s = self.sample
+            t = s.t_s - self.t0_s
+            if np.any(s.rod_m < -self.stroke_guard_m) or np.any(s.rod_m > self.stroke_m + self.stroke_guard_m):
+                raise RunAborted(f"rod reading outside the stroke at t = {t:.2f} s: valves vented")
+            c0 = time.perf_counter()
+            h_ref = ref(t)
+            f_m = self.f_m_source() if self.f_m_source is not None else None
+            out = self.ctl.step(s, h_ref, f_m)
+            applied = self.backend.send_action(out.duties)
+            est = self.estimator.step(s, out) if self.estimator is not None else None
+            self.wall_control_s += time.perf_counter() - c0
+            rec.log("/controller", t, h_ref=h_ref, h_d=out.h_d, h_model=out.h_model, h=out.h,
+                    sl_d_m_per_s=out.sl_d_m_per_s, p_cmd_Pa=out.p_cmd_Pa, dob_N=out.dob_N,
+                    fk_iterations=out.fk_iterations, fk_residual_m=out.fk_residual_m)
+            rec.log_pose(t, out.h)
+            if est is not None:
+                rec.log("/estimate", t, **est)
+            self._log_tick(s, t, applied)
+            if self.on_tick is not None:
+                self.on_tick(self, s, out)
+            self._advance()
+
+    def run_duties(self, n_ticks: int, duties: Callable[[float], np.ndarray]) -> None:
+        """Open loop: advance ``n_ticks`` ticks applying ``duties(t)`` (no controller)."""
+        if self.sample is None:
+            self.first()
+        for _ in range(n_ticks):
+            s = self.sample
+            t = s.t_s - self.t0_s
+            applied = self.backend.send_action(np.asarray(duties(t), float))
+            self._log_tick(s, t, applied)
+            self._advance()
+
+    def _advance(self) -> None:
+        self.ticks += 1
+        if self.progress is not None:
+            self.progress(1)
+        self.sample = self.backend.get_observation()
+
+    def _log_tick(self, s: SensorSample, t: float, applied) -> None:
+        """Record what the device measured and was sent, and the simulator's truth."""
+        rec = self.rec
+        rec.log("/sensors", t, seq=s.seq, rod_m=s.rod_m, pressure_Pa=s.pressure_Pa,
+                force_N=s.force_N, faults=s.faults, applied_seq=s.applied_seq)
+        rec.log("/command", t, seq=applied.seq, duties=applied.duties, armed=applied.armed)
+        truth = self.backend.ground_truth()
+        if truth is not None:
+            rec.log("/truth/pose", t, h=truth["h"], h_dot=truth["h_dot"])
+            rec.log("/truth/legs", t, **{k: truth[k] for k in (
+                "rod_m", "rod_velocity_m_per_s", "pressure_Pa", "temperature_K", "air_mass_kg",
+                "mdot_in_kg_per_s", "mdot_out_kg_per_s", "valve_open_fraction")})
+            rec.log("/truth/external", t, finger_force_N=truth["finger_force_N"],
+                    contact_point_m=truth["contact_point_m"], link_force_N=truth["link_force_N"])

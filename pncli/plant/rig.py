@@ -1,0 +1,217 @@
+"""The simulated rig: plant state, valve schedule, external forces and sensors.
+
+:class:`SimulatedRig` advances the physics one PWM period at a time
+(:meth:`SimulatedRig.step`) and reads its sensors (:meth:`SimulatedRig.measure`).  It
+knows nothing of control.  Its ground truth (:meth:`SimulatedRig.truth`) is for the
+record and for evaluation only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from pncli.kinematics.geometry import StewartGeometry
+from pncli.plant import core
+from pncli.plant.params import RigParams
+from pncli.plant.sensors import SensorModel
+
+__all__ = ["SimulatedRig", "FingerContact", "shell_normal"]
+
+
+def shell_normal(alpha_rad: float, beta_rad: float) -> np.ndarray:
+    """Outward unit normal of the shell at polar angles (alpha, beta) (paper Fig. 4)."""
+    return np.array([math.cos(alpha_rad) * math.cos(beta_rad),
+                     math.sin(alpha_rad) * math.cos(beta_rad),
+                     math.sin(beta_rad)])
+
+
+@dataclass
+class FingerContact:
+    """A finger pressing the shell at (alpha, beta) along the inward normal.
+
+    ``push_N(t)`` is the person's push force profile (N) against time since the rig
+    started (s).
+    """
+
+    alpha_rad: float
+    beta_rad: float
+    push_N: Callable[[float], float]
+
+
+class SimulatedRig:
+    """Physics of the pneumatic Stewart rig, one PWM period per :meth:`step`.
+
+    Parameters
+    ----------
+    rig : RigParams
+        Parameters (see ``pncli/data/rig.toml``).
+    seed : int
+        Seed of the sensor offsets and noise.
+    initial : {"vented", "home"}
+        Start vented at rest on the retracted end stops (power-on), or at rest at the
+        home pose with the holding pressures.
+    """
+
+    def __init__(self, rig: RigParams, seed: int = 0, initial: str = "vented"):
+        self.rig = rig
+        self.geometry = StewartGeometry(rig.geometry, rig.cylinder.stroke_m)
+        self.prm = core.pack_params(rig)
+        self.period_s = rig.valve.pwm_period_s
+        self._base = self.geometry.base
+        self._plat = self.geometry.plat
+        self._L0 = np.ascontiguousarray(self.geometry.L0)
+        self.seed = int(seed)
+        self.sensors = SensorModel(rig.sensors, np.random.default_rng(self.seed))
+        self.finger: FingerContact | None = None
+        self.link_force: Callable[[float], np.ndarray] | None = None
+        self._fing = np.zeros(10)
+        self.rk4_steps = 0
+        self.reset(initial)
+
+    # -- state -------------------------------------------------------------------------
+    def reset(self, initial: str = "vented") -> None:
+        """Put the rig at rest, vented on the end stops or holding the home pose."""
+        if initial not in ("vented", "home"):
+            raise ValueError(f"initial must be 'vented' or 'home', got {initial!r}")
+        self.k = 0
+        x = np.zeros(core.NX)
+        pa = self.rig.supply.atmosphere_Pa
+        T = self.rig.supply.temperature_K
+        if initial == "vented":
+            h = self.geometry.forward(np.zeros(6)).h
+            p_abs = np.full(6, pa)
+        else:
+            h = np.zeros(6)
+            p_abs = pa + self.static_holding_pressure(h)
+        x[0:6] = h
+        l = self.geometry.inverse(h)
+        V = self.rig.cylinder.dead_volume_m3 + self.rig.cylinder.area_m2 * l
+        x[12:18] = p_abs * V / (core.R_GAS * T)
+        x[18:24] = T
+        self.x = x
+        self._valve_now = np.zeros(6, dtype=np.int64)
+        self._coil_prev = np.zeros(6, dtype=np.int64)
+        self._ev_t = np.zeros((6, 8))
+        self._ev_s = np.zeros((6, 8), dtype=np.int64)
+        self._ev_n = np.zeros(6, dtype=np.int64)
+        self._seg_t = np.zeros(32)
+        self._seg_v = np.zeros((31, 6), dtype=np.int64)
+        self._open_time = np.zeros(6)
+        self._last_duties = np.zeros(6)
+        self._flows_in = np.zeros(6)
+        self._flows_out = np.zeros(6)
+
+    def static_holding_pressure(self, h) -> np.ndarray:
+        """Gauge pressures (Pa) that hold pose ``h`` at rest (springs and gravity, no friction)."""
+        J = self.geometry.jacobian(h)
+        E = np.eye(6)
+        from pncli.kinematics._kernels import leg_vectors, twist_jacobian
+        L, n, r = leg_vectors(np.asarray(h, float), self._base, self._plat)
+        Jt = twist_jacobian(n, r)
+        del J, E
+        pl = self.rig.platform
+        R = __import__("pncli.kinematics._kernels", fromlist=["rot_rpy"]).rot_rpy(h[3], h[4], h[5])
+        c = R[:, 2] * pl.com_above_centre_m
+        Fg = np.array([0.0, 0.0, -pl.mass_kg * pl.gravity_m_per_s2])
+        Wg = np.concatenate([Fg, np.cross(c, Fg)])
+        f_leg = np.linalg.solve(Jt.T, -Wg)  # axial forces the legs must provide
+        l = L - self._L0
+        spring = self.rig.spring.preload_N + self.rig.spring.rate_N_per_m * l
+        return (f_leg + spring) / self.rig.cylinder.area_m2
+
+    @property
+    def t_s(self) -> float:
+        return self.k * self.period_s
+
+    # -- external forces ----------------------------------------------------------------
+    def set_finger(self, contact: FingerContact | None) -> None:
+        """Place a finger on the shell (or remove it); it touches the surface with no force."""
+        self.finger = contact
+        if contact is None:
+            self._fing[:] = 0.0
+            return
+        u = shell_normal(contact.alpha_rad, contact.beta_rad)
+        cs = self.rig.platform.shell_radius_m * u  # platform frame
+        from pncli.kinematics._kernels import rot_rpy
+        h = self.x[0:6]
+        R = rot_rpy(h[3], h[4], h[5])
+        p0 = h[0:3] + R @ cs
+        d = -(R @ u)
+        self._fing[0:3] = p0
+        self._fing[3:6] = d
+        self._fing[6:9] = cs
+        self._fing[9] = 1.0
+        self.x[30] = 0.0
+        self.x[31] = 0.0
+
+    def set_link_force(self, func: Callable[[float], np.ndarray] | None) -> None:
+        """Apply compressive forces along the links, ``func(t) -> (6,) N`` (Fig. 9 test)."""
+        self.link_force = func
+
+    def _push(self, t):
+        return float(self.finger.push_N(t)) if self.finger is not None else 0.0
+
+    def _flink(self, t):
+        if self.link_force is None:
+            return np.zeros(6)
+        return np.asarray(self.link_force(t), float).reshape(6)
+
+    # -- stepping -----------------------------------------------------------------------
+    def step(self, duties) -> None:
+        """Advance one PWM period with ``duties`` (6, in [0, 1]) applied from now."""
+        T = self.period_s
+        d = np.clip(np.asarray(duties, float).reshape(6), 0.0, 1.0)
+        v = self.rig.valve
+        t0 = self.t_s
+        nseg = core.schedule_period(d, T, v.opening_delay_s, v.closing_delay_s, v.pwm_resolution_s,
+                                    self._coil_prev, self._valve_now, self._ev_t, self._ev_s,
+                                    self._ev_n, self._seg_t, self._seg_v)
+        m_in0 = self.x[32:38].copy()
+        m_out0 = self.x[38:44].copy()
+        self.rk4_steps += core.advance_period(
+            self.x, nseg, self._seg_t, self._seg_v, T, self._push(t0), self._push(t0 + T),
+            self._flink(t0), self._flink(t0 + T), self.prm, self._base, self._plat, self._L0,
+            self._fing, self.rig.integrator.max_step_s, self._open_time)
+        self._flows_in = (self.x[32:38] - m_in0) / T
+        self._flows_out = (self.x[38:44] - m_out0) / T
+        self._last_duties = d
+        self.k += 1
+
+    def _aux(self):
+        t = self.t_s
+        return core.aux_outputs(self.x, self._valve_now, self._push(t), self._flink(t), self.prm,
+                                self._base, self._plat, self._L0, self._fing)
+
+    def measure(self):
+        """Sensor readings now: rods (m), gauge pressures (Pa), force sensor (N)."""
+        rod, _, pg, fpad, _ = self._aux()
+        force = fpad if self.finger is not None else float(np.sum(self._flink(self.t_s)))
+        return self.sensors.read(rod, pg, force)
+
+    def truth(self) -> dict:
+        """Ground truth now (record and evaluation only; a real rig has none of it)."""
+        rod, rodv, pg, fpad, cp = self._aux()
+        h = self.x[0:6].copy()
+        from pncli.kinematics._kernels import rpy_rate_matrix
+        E = rpy_rate_matrix(h[3], h[4], h[5])
+        hdot = np.concatenate([self.x[6:9], np.linalg.solve(E, self.x[9:12])])
+        return {
+            "t_s": self.t_s,
+            "h": h,
+            "h_dot": hdot,
+            "rod_m": rod,
+            "rod_velocity_m_per_s": rodv,
+            "pressure_Pa": pg,
+            "temperature_K": self.x[18:24].copy(),
+            "air_mass_kg": self.x[12:18].copy(),
+            "mdot_in_kg_per_s": self._flows_in.copy(),
+            "mdot_out_kg_per_s": self._flows_out.copy(),
+            "valve_open_fraction": self._open_time / self.period_s,
+            "finger_force_N": float(fpad) if self.finger is not None else 0.0,
+            "contact_point_m": cp if self.finger is not None else np.zeros(3),
+            "link_force_N": self._flink(self.t_s),
+        }

@@ -1,0 +1,117 @@
+"""Click commands of the recorder: ``replay``, ``logs`` (with ``logs recover``), ``export``.
+
+Register them on the main group::
+
+    from pncli.recorder.cli import COMMANDS
+    for cmd in COMMANDS:
+        main.add_command(cmd)
+
+Bad input raises :class:`pncli.errors.PncliError` (one line, exit code 2 in the main
+CLI).  ``LOG`` is a record file or a run folder holding ``record.mcap``.
+"""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from pncli.errors import PncliError
+from pncli.recorder.reader import open_record
+from pncli.recorder.runs import list_runs, resolve_record
+
+__all__ = ["replay_command", "logs_group", "recover_command", "export_command", "COMMANDS"]
+
+
+def _open(log):
+    rd = open_record(resolve_record(log))
+    if rd.truncated:
+        click.echo(f"warning: {rd.warning}", err=True)
+    return rd
+
+
+@click.command("replay")
+@click.argument("log")
+@click.option("--spawn", "spawn", is_flag=True, help="Start a rerun viewer (default).")
+@click.option("--connect", "connect", metavar="URL", default=None,
+              help="Send to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.")
+@click.option("--save", "save", metavar="OUT.rrd", default=None, help="Write an .rrd file instead.")
+@click.option("--speed", type=float, default=1.0, show_default=True,
+              help="Device seconds per wall second for --spawn/--connect (0 = as fast as possible).")
+def replay_command(log, spawn, connect, save, speed):
+    """Replay the record LOG in rerun: the rig in 3-D and its time series."""
+    if sum([bool(spawn), connect is not None, save is not None]) > 1:
+        raise PncliError("replay: use only one of --spawn, --connect, --save")
+    if speed < 0:
+        raise PncliError(f"replay: --speed must be >= 0, got {speed}")
+    rd = _open(log)
+    from pncli.recorder.replay import replay  # rerun is heavy: import on use
+    notes = replay(rd, spawn=spawn, connect=connect, save=save, speed=speed)
+    for n in notes:
+        click.echo(f"note: {n}", err=True)
+    if save is not None:
+        click.echo(f"wrote {save}")
+
+
+def _fmt_checks(r) -> str:
+    return "-" if r.checks_total is None else f"{r.checks_passed}/{r.checks_total}"
+
+
+@click.group("logs", invoke_without_command=True)
+@click.option("--dir", "logs_dir", default="logs", show_default=True, help="Logs directory.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+@click.pass_context
+def logs_group(ctx, logs_dir, as_json):
+    """List the runs under --dir (time, experiment, backend, checks, status)."""
+    if ctx.invoked_subcommand is not None:
+        return
+    runs = list_runs(logs_dir)
+    if as_json:
+        click.echo(json.dumps([r.to_dict() for r in runs], indent=2))
+        return
+    if not runs:
+        click.echo(f"no runs in {logs_dir}")
+        return
+    rows = [("time", "experiment", "backend", "checks", "status", "path")]
+    rows += [(r.time, r.experiment, r.backend or "-", _fmt_checks(r), r.status, r.path) for r in runs]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]) - 1)]
+    for row in rows:
+        click.echo("  ".join(c.ljust(w) for c, w in zip(row, widths)) + "  " + row[-1])
+
+
+@logs_group.command("recover")
+@click.argument("log")
+@click.option("--out", default=None, metavar="PATH",
+              help="Write the recovered record here (default: in place, original kept as *.truncated).")
+def recover_command(log, out):
+    """Finalise the record LOG whose writer died (status "interrupted")."""
+    from pncli.recorder.recover import recover
+    path = resolve_record(log)
+    rd = open_record(path)
+    if not rd.truncated:
+        click.echo(f"{path} is complete (status {rd.status}); nothing to recover")
+        if out is None:
+            return
+    target = recover(path, out)
+    rd2 = open_record(target)
+    n = sum(rd2.message_count(t) for t in rd2.topics())
+    click.echo(f"recovered {n} messages into {target} (status {rd2.status})")
+
+
+@click.command("export")
+@click.argument("log")
+@click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default="csv", show_default=True)
+@click.option("--out", "out_dir", default=None, metavar="DIR",
+              help="Output folder (default: <folder of LOG>/export).")
+def export_command(log, fmt, out_dir):
+    """Export every topic of the record LOG as one table per topic."""
+    from pncli.recorder.export import export_record
+    path = resolve_record(log)
+    rd = _open(path)
+    out = out_dir if out_dir is not None else path.parent / "export"
+    files = export_record(rd, out, fmt)
+    click.echo(f"wrote {len(files)} files to {out}")
+
+
+#: The commands to register on the main group.
+COMMANDS = [replay_command, logs_group, export_command]

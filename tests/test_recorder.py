@@ -1,0 +1,353 @@
+"""Behaviour of the recorder: round trips, crash safety, recovery, bad input."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+from mcap.writer import Writer
+from mcap_protobuf.decoder import DecoderFactory
+
+from pncli.errors import PncliError
+from pncli.recorder import TOPICS, Recorder, open_record, recover
+from pncli.recorder import metadata as md
+from pncli.recorder.recover import RECOVERED_REASON
+from pncli.recorder.rotations import quat_to_matrix
+from pncli.recorder.topics import SPEC, array_length
+
+ROOT = Path(__file__).resolve().parents[1]
+CENTRE = 0.0046
+
+
+def _value(ftype: str, comment: str, rng):
+    if ftype == "double":
+        return float(rng.normal())
+    if ftype == "repeated double":
+        return rng.normal(size=array_length(comment))
+    if ftype == "int64":
+        return int(rng.integers(-2**40, 2**40))
+    if ftype == "uint32":
+        return int(rng.integers(0, 2**32))
+    if ftype == "bool":
+        return bool(rng.integers(0, 2))
+    return "text é " + str(rng.integers(0, 100))
+
+
+def _rot(h):
+    r, p, y = h[3:]
+    Rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    Ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    Rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+def test_round_trip_every_topic(tmp_path):
+    rng = np.random.default_rng(1)
+    path = tmp_path / "r.mcap"
+    sent = {t: [] for t in SPEC}
+    poses, contacts = [], []
+    with Recorder(path, {"run": {"experiment": "rt"}}, centre_height_m=CENTRE) as rec:
+        for k in range(20):
+            t = 0.01 * k
+            for topic, (_, fields) in SPEC.items():
+                vals = {n: _value(ty, c, rng) for n, ty, c in fields if n != "t_s"}
+                rec.log(topic, t, **vals)
+                sent[topic].append((t, vals))
+            h = rng.normal(scale=0.3, size=6)
+            rec.log_pose(t, h)
+            poses.append(h)
+            p, f = rng.normal(size=3), rng.normal(size=3)
+            rec.log_contact(t, p, f)
+            contacts.append((p, f))
+    rd = open_record(path)
+    assert not rd.truncated and rd.status == "completed"
+    assert set(rd.topics()) == set(TOPICS)
+    for topic, rows in sent.items():
+        df = rd.table(topic)
+        assert len(df) == len(rows)
+        np.testing.assert_array_equal(df["t_s"].to_numpy(), [t for t, _ in rows])
+        for name, ftype, _ in SPEC[topic][1]:
+            if name == "t_s":
+                continue
+            got = rd.array(topic, name) if ftype.startswith("repeated") else df[name].to_numpy()
+            want = np.array([v[name] for _, v in rows])
+            if ftype == "string":
+                assert list(got) == list(want)
+            else:
+                np.testing.assert_array_equal(got, want)  # exact: doubles survive unchanged
+    tf = rd.table("/tf")
+    assert set(tf["parent_frame_id"]) == {"base"} and set(tf["child_frame_id"]) == {"platform"}
+    for i, h in enumerate(poses):
+        row = tf.iloc[i]
+        np.testing.assert_allclose([row.translation_x, row.translation_y, row.translation_z],
+                                   [h[0], h[1], h[2] + CENTRE], rtol=0, atol=1e-15)
+        q = [row.rotation_x, row.rotation_y, row.rotation_z, row.rotation_w]
+        np.testing.assert_allclose(quat_to_matrix(q), _rot(h), atol=1e-12)
+    ct = rd.table("/contact")
+    np.testing.assert_array_equal(ct[[f"point_m_{j}" for j in range(3)]].to_numpy(), [c[0] for c in contacts])
+    np.testing.assert_array_equal(ct[[f"force_N_{j}" for j in range(3)]].to_numpy(), [c[1] for c in contacts])
+
+
+def test_contact_arrow_tip_at_point_along_force(tmp_path):
+    path = tmp_path / "c.mcap"
+    with Recorder(path, {}, arrow_m_per_N=0.01) as rec:
+        rec.log_contact(0.0, [0.01, 0.02, 0.07], [0.0, 3.0, -4.0])
+    (t, msg), = open_record(path).messages("/contact")
+    ent = msg.entities[0]
+    assert ent.frame_id == "base"
+    arrow = ent.arrows[0]
+    tail = np.array([arrow.pose.position.x, arrow.pose.position.y, arrow.pose.position.z])
+    R = quat_to_matrix([arrow.pose.orientation.x, arrow.pose.orientation.y,
+                        arrow.pose.orientation.z, arrow.pose.orientation.w])
+    length = arrow.shaft_length + arrow.head_length
+    assert length == pytest.approx(0.05)
+    np.testing.assert_allclose(tail + R @ [length, 0, 0], [0.01, 0.02, 0.07], atol=1e-12)
+
+
+def test_metadata_attachments_summary(tmp_path):
+    path = tmp_path / "m.mcap"
+    meta = {"run": {"experiment": "fig5", "backend": "sim", "version_str": "3"},
+            "rig": {"geometry": {"base_radius_m": 0.05}, "name": "default"},
+            "geometry": {"base_joints_m": np.zeros((6, 3)), "centre_height_m": CENTRE}}
+    att = {"experiment.toml": b"a = 1\n", "rig.toml": "b = 'é'\n"}
+    rec = Recorder(path, meta, att)
+    rec.event(0.5, "phase hold")
+    rec.finish({"checks": [{"name": "x", "passed": True}], "rms_m": np.float64(1e-4)},
+               status="aborted", reason="stroke limit on link c")
+    rec.finish({"ignored": 1}, status="completed")  # idempotent
+    rd = open_record(path)
+    assert rd.metadata["run"]["experiment"] == "fig5"
+    assert rd.metadata["run"]["version_str"] == "3"          # a str stays a str
+    assert rd.metadata["run"]["format"].startswith("pncli.record")
+    assert rd.metadata["rig"] == {"geometry": {"base_radius_m": 0.05}, "name": "default"}
+    assert rd.metadata["geometry"]["base_joints_m"] == [[0.0] * 3] * 6
+    assert rd.attachments == {"experiment.toml": b"a = 1\n", "rig.toml": "b = 'é'\n".encode()}
+    assert rd.status == "aborted"
+    assert rd.summary["reason"] == "stroke limit on link c"
+    assert rd.summary["checks"] == [{"name": "x", "passed": True}]
+    assert rd.summary["rms_m"] == 1e-4 and "ignored" not in rd.summary
+    assert rd.summary["message_counts"] == {"/events": 1}
+    assert rd.table("/events")["text"].tolist() == ["phase hold"]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.dictionaries(st.text(min_size=1, max_size=8).filter(lambda k: k != md.JSON_KEYS),
+                       st.one_of(st.text(max_size=10), st.integers(), st.booleans(), st.none(),
+                                 st.floats(allow_nan=False),
+                                 st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=4),
+                                 st.dictionaries(st.text(max_size=4), st.integers(), max_size=3)),
+                       max_size=6))
+def test_metadata_encoding_round_trips(record):
+    enc = md.encode(record)
+    assert all(isinstance(k, str) and isinstance(v, str) for k, v in enc.items())
+    assert md.decode(enc) == record
+
+
+def test_context_manager_statuses(tmp_path):
+    with pytest.raises(RuntimeError, match="boom"):
+        with Recorder(tmp_path / "a.mcap", {}) as rec:
+            rec.event(0.0, "start")
+            raise RuntimeError("boom")
+    rd = open_record(tmp_path / "a.mcap")
+    assert (rd.status, rd.summary["reason"]) == ("aborted", "boom")
+    with pytest.raises(KeyboardInterrupt):
+        with Recorder(tmp_path / "b.mcap", {}):
+            raise KeyboardInterrupt
+    assert open_record(tmp_path / "b.mcap").status == "interrupted"
+    rec = Recorder(tmp_path / "c.mcap", {})
+    rec.summary["n"] = 3
+    rec.close()
+    rec.close()
+    rd = open_record(tmp_path / "c.mcap")
+    assert rd.status == "completed" and rd.summary["n"] == 3
+    with pytest.raises(RuntimeError):
+        rec.event(1.0, "after the end")
+
+
+def test_bad_calls_raise(tmp_path):
+    with Recorder(tmp_path / "x.mcap", {}) as rec:
+        with pytest.raises(ValueError, match="unknown topic"):
+            rec.log("/nope", 0.0)
+        with pytest.raises(ValueError, match="/sensors"):
+            rec.log("/sensors", 0.0, no_such_field=1)
+        with pytest.raises(ValueError):
+            rec.log("/tf", 0.0)
+        with pytest.raises(ValueError):
+            rec.log("/events", -1.0, text="before the clock")
+        with pytest.raises(ValueError):
+            rec.finish({}, status="fine")
+
+
+def test_bad_input_is_a_one_line_pncli_error(tmp_path):
+    (tmp_path / "text.mcap").write_text("hello, not an mcap file\n")
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    foreign = tmp_path / "foreign.mcap"
+    with open(foreign, "wb") as f:
+        w = Writer(f)
+        w.start(library="other-tool")
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        cid = w.register_channel("/x", "json", sid)
+        w.add_message(cid, 1, b"{}", 1)
+        w.add_metadata("info", {"a": "b"})
+        w.finish()
+    for name, pattern in [("missing.mcap", "no such file"), ("text.mcap", "not an MCAP"),
+                          ("empty.mcap", "not an MCAP"), ("foreign.mcap", "not a pncli record")]:
+        with pytest.raises(PncliError, match=pattern) as e:
+            open_record(tmp_path / name)
+        assert "\n" not in str(e.value)
+    with pytest.raises(PncliError):
+        open_record(tmp_path)
+    with pytest.raises(PncliError, match="not a pncli record"):
+        recover(foreign)
+    rd_path = tmp_path / "ok.mcap"
+    Recorder(rd_path, {}).close()
+    with pytest.raises(PncliError, match="no topic"):
+        open_record(rd_path).table("/unknown")
+    assert open_record(rd_path).table("/sensors").columns[:3].tolist() == ["t_s", "seq", "rod_m_0"]
+    assert open_record(rd_path).array("/sensors", "rod_m").shape == (0, 6)
+
+
+def _write_ticks(path, n, chunk_size=8 * 1024, finish=True):
+    rec = Recorder(path, {"run": {"experiment": "cut"}}, chunk_size=chunk_size)
+    for k in range(n):
+        rec.log("/sensors", k * 0.01, seq=k, rod_m=np.full(6, k * 1e-6), pressure_Pa=np.zeros(6))
+        rec.log_pose(k * 0.01, np.zeros(6))
+    if finish:
+        rec.finish({})
+    return rec
+
+
+def test_any_cut_reads_a_prefix_of_complete_chunks(tmp_path):
+    full = tmp_path / "full.mcap"
+    _write_ticks(full, 600)
+    data = full.read_bytes()
+    n_full = open_record(full).message_count("/sensors")
+    cut = tmp_path / "cut.mcap"
+    seen_partial = False
+    for size in np.linspace(0, len(data) - 1, 60).astype(int):
+        cut.write_bytes(data[:size])
+        try:
+            rd = open_record(cut)
+        except PncliError:
+            continue  # cut before the run record: refused with a message, never a crash
+        assert rd.truncated and rd.warning
+        seq = rd.table("/sensors")["seq"].to_numpy() if rd.message_count("/sensors") else np.zeros(0)
+        np.testing.assert_array_equal(seq, np.arange(len(seq)))  # a gap-free prefix
+        if rd.summary is None:
+            assert rd.status == "truncated"
+        else:  # cut inside the summary section: every message is there
+            assert rd.status == "completed" and len(seq) == n_full
+        seen_partial |= 0 < len(seq) < n_full
+    assert seen_partial
+
+
+def test_corrupt_chunk_is_dropped_not_fatal(tmp_path):
+    path = tmp_path / "c.mcap"
+    _write_ticks(path, 600)
+    data = bytearray(path.read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + 16] = bytes(16)
+    path.write_bytes(bytes(data))
+    rd = open_record(path)
+    assert rd.truncated
+    seq = rd.table("/sensors")["seq"].to_numpy()
+    assert 0 < len(seq) < 600
+    np.testing.assert_array_equal(seq, np.arange(len(seq)))
+
+
+_CHILD_LOOP = """
+import sys, time
+import numpy as np
+from pncli.recorder import Recorder
+rec = Recorder(sys.argv[1], {{"run": {{"experiment": "child"}}}}, chunk_size=16 * 1024)
+k = 0
+{body}
+"""
+_KILL_BODY = """
+while True:
+    rec.log("/sensors", k * 0.01, seq=k, rod_m=np.full(6, 1e-3), pressure_Pa=np.zeros(6), force_N=1.0)
+    rec.log_pose(k * 0.01, np.zeros(6))
+    k += 1
+    if k == 1500:
+        print("ready", flush=True)
+"""
+_INT_BODY = """
+try:
+    with rec:
+        while True:
+            rec.log("/sensors", k * 0.01, seq=k, rod_m=np.full(6, 1e-3), pressure_Pa=np.zeros(6))
+            k += 1
+            if k == 500:
+                print("ready", flush=True)
+            if k > 500:
+                time.sleep(0.001)
+except KeyboardInterrupt:
+    sys.exit(130)
+"""
+
+
+def _run_child(tmp_path, body, sig):
+    path = tmp_path / "child.mcap"
+    script = tmp_path / "child.py"
+    script.write_text(textwrap.dedent(_CHILD_LOOP.format(body=body)))
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=env, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.strip() == "ready", proc.stderr.read()
+        time.sleep(0.05)
+        proc.send_signal(sig)
+        proc.wait(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return path, proc.returncode
+
+
+def test_sigkill_mid_run_then_recover(tmp_path):
+    path, rc = _run_child(tmp_path, _KILL_BODY, signal.SIGKILL)
+    assert rc == -signal.SIGKILL
+    rd = open_record(path)
+    assert rd.truncated and "truncated" in rd.warning and rd.summary is None
+    seq = rd.table("/sensors")["seq"].to_numpy()
+    assert len(seq) >= 1000  # at most the chunk being filled (~16 KiB, < 300 ticks) is lost
+    np.testing.assert_array_equal(seq, np.arange(len(seq)))
+    n_tf = rd.message_count("/tf")
+    out = recover(path)
+    assert out == path and path.with_name(path.name + ".truncated").exists()
+    # the recovered file is a valid, finalised MCAP: the official seeking reader and the
+    # protobuf decoder (schemas from the file) read every message
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        stats = reader.get_summary().statistics
+        decoded = sum(1 for _ in reader.iter_decoded_messages())
+    assert decoded == stats.message_count == len(seq) + n_tf
+    rd2 = open_record(out)
+    assert not rd2.truncated and rd2.status == "interrupted"
+    assert rd2.summary["reason"] == RECOVERED_REASON
+    np.testing.assert_array_equal(rd2.table("/sensors")["seq"].to_numpy(), seq)
+    assert rd2.metadata["run"]["experiment"] == "child"
+    assert recover(out) == out  # already complete: untouched
+
+
+def test_sigint_finalises_with_status_interrupted(tmp_path):
+    path, rc = _run_child(tmp_path, _INT_BODY, signal.SIGINT)
+    assert rc == 130
+    rd = open_record(path)
+    assert not rd.truncated and rd.status == "interrupted"
+    assert rd.summary["reason"] == "KeyboardInterrupt"
+    seq = rd.table("/sensors")["seq"].to_numpy()
+    assert len(seq) >= 500
+    np.testing.assert_array_equal(seq, np.arange(len(seq)))  # nothing lost, even the last chunk

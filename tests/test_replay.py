@@ -1,0 +1,252 @@
+"""Behaviour of replay (rerun), the 3-D scene, and the recorder's CLI commands."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from pncli.errors import PncliError
+from pncli.recorder import Recorder, open_record
+from pncli.recorder.cli import COMMANDS
+from pncli.recorder.replay import TIMELINE, send
+from pncli.recorder.scene import (geometry_from_metadata, hemisphere_wire, leg_segments,
+                                  pose_track)
+from pncli.recorder.synthetic import demo_geometry, write_demo_record
+from pncli.recorder.topics import SPEC
+
+
+def _rerun_cli() -> str | None:
+    exe = Path(sys.executable).with_name("rerun")
+    return str(exe) if exe.exists() else shutil.which("rerun")
+
+
+RERUN = _rerun_cli()
+ENV = dict(os.environ, RERUN_ANALYTICS="0")
+needs_rerun = pytest.mark.skipif(RERUN is None, reason="rerun CLI not installed")
+
+
+def _rerun(*args, timeout=20):
+    return subprocess.run([RERUN, *args], capture_output=True, text=True, timeout=timeout, env=ENV)
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("demo") / "record.mcap"
+    write_demo_record(path, seconds=2.0)
+    return path
+
+
+@click.group()
+def _main():
+    """Stand-in for the main group: registers the recorder's commands."""
+
+
+for _cmd in COMMANDS:
+    _main.add_command(_cmd)
+
+
+def _invoke(*args):
+    """Run a command as the main CLI does: PncliError -> 'error: ...', exit 2."""
+    res = CliRunner().invoke(_main, [str(a) for a in args])
+    if isinstance(res.exception, PncliError):
+        return 2, f"error: {res.exception}"
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
+    return res.exit_code, res.output
+
+
+# -- scene -------------------------------------------------------------------------
+
+def test_legs_join_base_and_moved_platform_joints(demo):
+    rd = open_record(demo)
+    geom = geometry_from_metadata(rd.metadata)
+    track = pose_track(rd, geom.centre_height_m)
+    assert track.source == "/tf"
+    segs = leg_segments(geom, track)
+    assert segs.shape == (len(track.t_s), 6, 2, 3)
+    np.testing.assert_allclose(segs[:, :, 0], np.broadcast_to(geom.base_joints_m, segs[:, :, 0].shape))
+    # a rigid platform: distances between platform joints never change
+    d = np.linalg.norm(segs[:, :, 1, None] - segs[:, None, :, 1], axis=-1)
+    np.testing.assert_allclose(d, np.broadcast_to(d[0], d.shape), atol=1e-12)
+    # each top end is the pose applied to its platform joint (checked against /controller h
+    # through an independent rotation matrix)
+    h = rd.array("/controller", "h")[7] / 1.02  # the demo logs /tf with h, /controller with 1.02 h
+    r, p, y = h[3:]
+    Rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    Ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    Rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    top = geom.platform_joints_m @ (Rz @ Ry @ Rx).T + h[:3] + [0, 0, geom.centre_height_m]
+    np.testing.assert_allclose(segs[7, :, 1], top, atol=1e-12)
+
+
+def test_hemisphere_wire_lies_on_the_shell():
+    strips = hemisphere_wire(0.07, centre=(0.0, 0.0, 0.01))
+    pts = np.vstack(strips)
+    np.testing.assert_allclose(np.linalg.norm(pts - [0, 0, 0.01], axis=1), 0.07, rtol=1e-12)
+    assert pts[:, 2].min() >= 0.01 - 1e-12
+
+
+def test_pose_falls_back_to_controller_h(tmp_path):
+    path = tmp_path / "r.mcap"
+    h = [0.001, 0.0, 0.002, 0.0, 0.0, np.pi / 2]
+    with Recorder(path, {"geometry": demo_geometry()}) as rec:
+        rec.log("/controller", 0.0, h=h)
+    track = pose_track(open_record(path), centre_height_m=0.0046)
+    assert track.source == "/controller"
+    np.testing.assert_allclose(track.translation_m[0], [0.001, 0.0, 0.0066])
+    np.testing.assert_allclose(track.quat_xyzw[0], [0, 0, np.sqrt(0.5), np.sqrt(0.5)], atol=1e-12)
+
+
+# -- sending to rerun --------------------------------------------------------------
+
+class _FakeStream:
+    def __init__(self):
+        self.static, self.rows = [], {}
+
+    def log(self, entity, arch, static=False):
+        self.static.append(entity)
+
+    def send_columns(self, entity, indexes, columns):
+        (tc,) = indexes
+        assert tc.timeline_name() == TIMELINE
+        self.rows[entity] = self.rows.get(entity, 0) + len(tc.as_arrow_array())
+
+
+def test_speed_paces_in_wall_time_and_sends_every_row(demo):
+    rd = open_record(demo)
+    sleeps, now = [], [0.0]
+
+    def sleep(dt):
+        sleeps.append(dt)
+        now[0] += dt
+
+    fake = _FakeStream()
+    notes = send(rd, fake, speed=4.0, slice_s=0.1, sleep=sleep, clock=lambda: now[0])
+    assert notes == []
+    n = rd.message_count("/sensors")
+    for entity in ("world/platform", "world/legs", "plots/links", "plots/hand/x", "plots/force/sensed"):
+        assert fake.rows[entity] == n
+    assert fake.rows["events"] == rd.message_count("/events")
+    # 2 s of device time at 4x: the sender waits ~0.5 s in total, slice by slice
+    assert len(sleeps) >= 15
+    assert sum(sleeps) == pytest.approx(2.0 / 4.0, abs=0.03)
+    fast = _FakeStream()
+    slept = []
+    send(rd, fast, speed=0.0, sleep=slept.append)
+    assert slept == [] and fast.rows == fake.rows
+
+
+@needs_rerun
+def test_replay_save_writes_a_verified_rrd_with_transforms_and_series(demo, tmp_path):
+    out = tmp_path / "demo.rrd"
+    code, text = _invoke("replay", demo, "--save", out)
+    assert code == 0, text
+    assert out.stat().st_size > 0
+    res = _rerun("rrd", "verify", str(out))
+    assert res.returncode == 0, res.stderr
+    printed = _rerun("rrd", "print", str(out)).stdout
+    lines: dict[str, str] = {}  # entity -> its chunks' column lists
+    for ln in printed.splitlines():
+        if " - data columns" in ln:
+            entity = ln.split(" - ")[1].split(" ")[0]
+            lines[entity] = lines.get(entity, "") + ln
+    assert "Transform3D:translation" in lines["/world/platform"]
+    assert "LineStrips3D:strips" in lines["/world/legs"]
+    assert "Arrows3D:vectors" in lines["/world/contact/force"]
+    for entity in ("/plots/hand/x", "/plots/links", "/plots/pressure", "/plots/duties",
+                   "/plots/force/estimated", "/plots/force/sensed"):
+        assert "Scalars:scalars" in lines[entity]
+
+
+@needs_rerun
+def test_rerun_mcap_convert_decodes_every_field(demo, tmp_path):
+    out = tmp_path / "conv.rrd"
+    res = _rerun("mcap", "convert", str(demo), "-o", str(out))
+    assert res.returncode == 0, res.stderr
+    printed = _rerun("rrd", "print", "-vv", str(out)).stdout.splitlines()
+    types = {}  # schema name -> Arrow type of its message column
+    for i, ln in enumerate(printed):
+        if "RowId" in ln and ":message" in ln:
+            cells = ln.split("┆")
+            for j, c in enumerate(cells):
+                if ":message" in c:
+                    type_row = next(r for r in printed[i + 1:i + 4] if "type:" in r)
+                    types[c.strip(" │").split(":")[0]] = type_row.split("┆")[j]
+    for topic, (name, fields) in SPEC.items():
+        assert name in types, topic
+        for f, ftype, _ in fields:
+            assert f'"{f}"' in types[name], (topic, f)
+        if any(t == "repeated double" for _, t, _ in fields):
+            assert "List(non-null Float64)" in types[name]
+    printed = "\n".join(printed)
+    assert "Transform3D:translation" in printed  # /tf is understood as a transform
+
+
+# -- CLI ---------------------------------------------------------------------------
+
+def test_cli_bad_input_exit_2_one_line(tmp_path, demo):
+    (tmp_path / "x.txt").write_text("not mcap")
+    for args in (("replay", tmp_path / "missing.mcap", "--save", tmp_path / "o.rrd"),
+                 ("replay", tmp_path / "x.txt"),
+                 ("replay", demo, "--save", tmp_path / "o.rrd", "--connect", "rerun+http://x/proxy"),
+                 ("export", tmp_path / "x.txt"),
+                 ("logs", "recover", tmp_path / "missing"),
+                 ("logs", "--dir", tmp_path / "nope")):
+        code, text = _invoke(*args)
+        assert code == 2 and text.startswith("error: ") and "\n" not in text.strip(), (args, text)
+
+
+def test_logs_lists_runs_and_recovers(tmp_path):
+    logs = tmp_path / "logs"
+    done = logs / "2026-01-01_fig5"
+    done.mkdir(parents=True)
+    write_demo_record(done / "record.mcap", seconds=0.3)
+    (done / "summary.json").write_text(json.dumps({
+        "experiment": "fig5", "backend": "sim", "status": "completed",
+        "checks": [{"name": "a", "passed": True}, {"name": "b", "passed": False}]}))
+    dead = logs / "2026-01-02_fig7"
+    dead.mkdir()
+    rec = write_demo_record(dead / "record.mcap", seconds=3.0, finish=False, chunk_size=16 * 1024)
+    rec._file.close()  # the writer "dies": no summary, no footer
+    rec.finished = True
+    code, text = _invoke("logs", "--dir", logs, "--json")
+    assert code == 0
+    runs = {Path(r["path"]).name: r for r in json.loads(text)}
+    assert runs["2026-01-01_fig5"]["checks_passed"] == 1 and runs["2026-01-01_fig5"]["checks_total"] == 2
+    assert runs["2026-01-01_fig5"]["status"] == "completed"
+    assert runs["2026-01-02_fig7"]["status"] == "truncated"
+    assert runs["2026-01-02_fig7"]["experiment"] == "demo"
+    code, text = _invoke("logs", "--dir", logs)
+    assert code == 0 and "fig5" in text and "1/2" in text and "truncated" in text
+    code, text = _invoke("logs", "recover", dead)
+    assert code == 0 and "status interrupted" in text
+    rd = open_record(dead / "record.mcap")
+    assert not rd.truncated and rd.status == "interrupted"
+    code, text = _invoke("logs", "--dir", logs, "--json")
+    assert {r["status"] for r in json.loads(text)} == {"completed", "interrupted"}
+
+
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_export_tables_equal_the_reader(demo, tmp_path, fmt):
+    code, text = _invoke("export", demo, "--format", fmt, "--out", tmp_path / "x")
+    assert code == 0, text
+    rd = open_record(demo)
+    for topic in rd.topics():
+        f = tmp_path / "x" / f"{topic.strip('/').replace('/', '_')}.{fmt}"
+        back = pd.read_csv(f) if fmt == "csv" else pd.read_parquet(f)
+        want = rd.table(topic)
+        assert list(back.columns) == list(want.columns)
+        num = want.select_dtypes("number").columns
+        np.testing.assert_array_equal(back[num].to_numpy(float), want[num].to_numpy(float))
+    meta = json.loads((tmp_path / "x" / "metadata.json").read_text())
+    assert meta["run"]["experiment"] == "demo"
+    assert (tmp_path / "x" / "attachments" / "experiment.toml").read_bytes() == rd.attachments["experiment.toml"]
