@@ -351,3 +351,33 @@ def test_sigint_finalises_with_status_interrupted(tmp_path):
     seq = rd.table("/sensors")["seq"].to_numpy()
     assert len(seq) >= 500
     np.testing.assert_array_equal(seq, np.arange(len(seq)))  # nothing lost, even the last chunk
+
+
+def test_sigint_never_tears_a_message_write(tmp_path, monkeypatch):
+    """A SIGINT arriving while the MCAP writer adds a message is held back until the
+    writer's state is consistent; the finalised record then decodes completely."""
+    import mcap.writer
+    original = mcap.writer.Writer.add_message
+    calls = []
+
+    def add_message(self, *args, **kw):
+        calls.append(1)
+        if len(calls) == 5:
+            os.kill(os.getpid(), signal.SIGINT)  # arrives "inside" add_message
+            time.sleep(0.01)
+        return original(self, *args, **kw)
+
+    monkeypatch.setattr(mcap.writer.Writer, "add_message", add_message)
+    path = tmp_path / "int.mcap"
+    attempted = 0
+    with pytest.raises(KeyboardInterrupt):
+        with Recorder(path, {}) as rec:
+            for k in range(1000):
+                attempted += 1
+                rec.log("/events", k * 0.01, text=str(k))
+    assert len(calls) >= 5
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        n = sum(1 for _ in reader.iter_decoded_messages())
+    assert n == attempted == reader.get_summary().statistics.message_count
+    assert open_record(path).status == "interrupted"

@@ -250,3 +250,35 @@ def test_export_tables_equal_the_reader(demo, tmp_path, fmt):
     meta = json.loads((tmp_path / "x" / "metadata.json").read_text())
     assert meta["run"]["experiment"] == "demo"
     assert (tmp_path / "x" / "attachments" / "experiment.toml").read_bytes() == rd.attachments["experiment.toml"]
+
+
+def _free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@needs_rerun
+def test_replay_connect_streams_to_a_running_viewer(demo, tmp_path):
+    import socket
+    import time
+    port = _free_port()
+    server = subprocess.Popen([RERUN, "--serve-grpc", "--port", str(port)], env=ENV,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.1)
+        t0 = time.monotonic()
+        code, text = _invoke("replay", demo, "--connect", f"rerun+http://127.0.0.1:{port}/proxy",
+                             "--speed", "8")
+        elapsed = time.monotonic() - t0
+        assert code == 0, text
+        assert elapsed >= 2.0 / 8 - 0.05  # paced: 2 s of record at 8x takes >= 0.25 s
+    finally:
+        server.kill()
+        server.wait()

@@ -10,7 +10,7 @@ __all__ = ["EXPERIMENTS", "get_experiment", "RUN_ALL_ORDER"]
 
 EXPERIMENTS = {c.name: c for c in (OpenLoop, StepResponse)}
 #: ``pncli run all`` order (identify first once it exists, so later runs use its calibration).
-RUN_ALL_ORDER = ("step-response",)
+RUN_ALL_ORDER = ("open-loop", "step-response")
 
 
 def get_experiment(name: str):

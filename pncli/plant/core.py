@@ -35,7 +35,7 @@ from numba import njit
 from pncli.kinematics._kernels import leg_vectors, leg_vectors_into, rot_rpy, twist_jacobian, twist_jacobian_into
 
 __all__ = ["NX", "NP", "iso6358_flow", "rhs", "schedule_period", "advance_period", "aux_outputs",
-           "pack_params"]
+           "pack_params", "chamber_rates", "step_period", "make_workspace"]
 
 NX = 44
 R_GAS = 287.05      # J/(kg K), dry air
@@ -134,28 +134,60 @@ def _port_flow(p1, T1, p2, T2, C, b, r_lam):
     return -iso6358_flow(p2, p1, T2, C, b, r_lam), T2
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _chol_solve6(A, b, Lm, y, xo):
-    """Cholesky solve ``A xo = b`` of the symmetric positive definite 6x6 mass matrix."""
+    """Cholesky solve ``A xo = b`` of the symmetric positive definite 6x6 mass matrix.
+
+    Only the lower triangle of ``A`` is read.  ``Lm`` receives the factor with the
+    *reciprocal* of each pivot on its diagonal (one division per pivot instead of one per
+    element).
+    """
     for i in range(6):
         for j in range(i + 1):
             s = A[i, j]
             for k in range(j):
                 s -= Lm[i, k] * Lm[j, k]
             if i == j:
-                Lm[i, i] = np.sqrt(s)
+                Lm[i, i] = 1.0 / np.sqrt(s)
             else:
-                Lm[i, j] = s / Lm[j, j]
+                Lm[i, j] = s * Lm[j, j]
     for i in range(6):
         s = b[i]
         for k in range(i):
             s -= Lm[i, k] * y[k]
-        y[i] = s / Lm[i, i]
+        y[i] = s * Lm[i, i]
     for i in range(5, -1, -1):
         s = y[i]
         for k in range(i + 1, 6):
             s -= Lm[k, i] * xo[k]
-        xo[i] = s / Lm[i, i]
+        xo[i] = s * Lm[i, i]
+
+
+@njit(cache=True)
+def chamber_rates(m_air, T, V, Vd, valve_open, prm):
+    """Mass and energy balance of one head chamber (open-system first law, ideal gas).
+
+    ``dm/dt = q``; ``m c_v dT/dt = q_in (c_p T_in - c_v T) - q_out R T - p dV/dt + h A_w (T_w - T)``
+    with ``p = m R T / V``.  The 3-port valve connects the chamber to the supply when
+    open, to the exhaust otherwise; flow may reverse through either port.
+
+    Returns ``(q, dT/dt, q_in_supply, q_out_exhaust)`` (kg/s, K/s).
+    """
+    p = m_air * R_GAS * T / V
+    if valve_open > 0:
+        q, Tq = _port_flow(prm[I_PS], prm[I_TS], p, T, prm[I_CS], prm[I_BS], prm[I_RLAM])
+        q_in, q_out = q, 0.0
+    else:
+        q, Tq = _port_flow(p, T, prm[I_PA], prm[I_TS], prm[I_CE], prm[I_BE], prm[I_RLAM])
+        q = -q
+        q_in, q_out = 0.0, -q
+    Qw = prm[I_HT] * prm[I_WALLA] * (prm[I_TWALL] - T)
+    if q > 0:
+        e_in = q * (CP * Tq - CV * T)
+    else:
+        e_in = q * R_GAS * T
+    dT = (e_in - p * Vd + Qw) / (m_air * CV)
+    return q, dT, q_in, q_out
 
 
 def make_workspace():
@@ -164,7 +196,26 @@ def make_workspace():
             np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((6, 6)), np.empty(6), np.empty(6))
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _orifice(p_up, r, qc, b, inv_1mb, k_lam, r_lam):
+    """:func:`iso6358_flow` given ``r = p_dn / p_up`` and the choked flow ``qc``.
+
+    ``inv_1mb = 1 / (1 - b)``, ``k_lam = sqrt(1 - ((r_lam - b)/(1 - b))^2) / (1 - r_lam)``
+    are constants of the port (hoisted out of the right-hand side).
+    """
+    if p_up <= 0.0:
+        return 0.0
+    if r <= b:
+        return qc
+    if r < r_lam:
+        xx = (r - b) * inv_1mb
+        return qc * np.sqrt(1.0 - xx * xx)
+    if r >= 1.0:
+        return 0.0
+    return qc * k_lam * (1.0 - r)
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
 def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     """Time derivative of the state; fills ``out`` (44,), returns the pad force (N).
 
@@ -173,106 +224,186 @@ def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     ``fing`` (10,) finger line origin (3, home frame), inward unit direction (3),
     contact point in the platform frame (3), 1.0 if the finger is present; ``ws`` the
     scratch arrays of :func:`make_workspace`.
+
+    The physics is that of :func:`chamber_rates` and :func:`iso6358_flow` per chamber,
+    with :func:`pncli.kinematics._kernels.leg_vectors` and ``twist_jacobian`` for the
+    legs, written out here for speed: one sine and cosine per angle (shared by the
+    rotation and the roll-pitch-yaw rates), one reciprocal per leg length, the port
+    constants computed once per call, and no ``exp`` where the Stribeck term is below
+    1e-26 of the friction level.
     """
     L, n, r, Jt, R, Mm, W, f_leg, Lm, yv, acc = ws
-    leg_vectors_into(x, base, plat, R, L, n, r)
-    twist_jacobian_into(n, r, Jt)
+    # rotation R = Rz(psi) Ry(theta) Rx(phi) (as rot_rpy_into)
+    cf, sf = np.cos(x[3]), np.sin(x[3])
+    ct, st = np.cos(x[4]), np.sin(x[4])
+    cps, sps = np.cos(x[5]), np.sin(x[5])
+    R00 = cps * ct
+    R01 = cps * st * sf - sps * cf
+    R02 = cps * st * cf + sps * sf
+    R10 = sps * ct
+    R11 = sps * st * sf + cps * cf
+    R12 = sps * st * cf - cps * sf
+    R20 = -st
+    R21 = ct * sf
+    R22 = ct * cf
+    h0, h1, h2 = x[0], x[1], x[2]
+    v0, v1, v2 = x[6], x[7], x[8]
+    w0, w1, w2 = x[9], x[10], x[11]
     A = prm[I_AREA]
     pa = prm[I_PA]
     ps = prm[I_PS]
+    Ts = prm[I_TS]
+    vdead = prm[I_VDEAD]
+    vmin = 0.05 * vdead
+    stroke = prm[I_STROKE]
+    kstop, cstop = prm[I_KSTOP], prm[I_CSTOP]
+    s0, s1, bv = prm[I_S0], prm[I_S1], prm[I_BV]
+    fc0, fcp, fsr = prm[I_FC], prm[I_FCP], prm[I_FSR]
+    inv_vs = 1.0 / prm[I_VS]
+    f0, ks = prm[I_F0], prm[I_KS]
+    r_lam = prm[I_RLAM]
+    # port constants (ISO 6358)
+    bs, be = prm[I_BS], prm[I_BE]
+    inv_1mbs = 1.0 / (1.0 - bs)
+    inv_1mbe = 1.0 / (1.0 - be)
+    xs = (r_lam - bs) * inv_1mbs
+    xe = (r_lam - be) * inv_1mbe
+    inv_1mrl = 1.0 / (1.0 - r_lam)
+    klam_s = np.sqrt(1.0 - xs * xs) * inv_1mrl
+    klam_e = np.sqrt(1.0 - xe * xe) * inv_1mrl
+    crho_s = prm[I_CS] * RHO0
+    crho_e = prm[I_CE] * RHO0
+    qc_supply = crho_s * ps * np.sqrt(T0 / Ts)   # supply -> chamber, choked
+    qc_atm = crho_e * pa * np.sqrt(T0 / Ts)      # atmosphere -> chamber, choked
+    hA = prm[I_HT] * prm[I_WALLA]
+    Twall = prm[I_TWALL]
     for i in range(6):
-        l = L[i] - L0[i]
-        ld = (Jt[i, 0] * x[6] + Jt[i, 1] * x[7] + Jt[i, 2] * x[8]
-              + Jt[i, 3] * x[9] + Jt[i, 4] * x[10] + Jt[i, 5] * x[11])
+        px, py, pz = plat[i, 0], plat[i, 1], plat[i, 2]
+        rx = R00 * px + R01 * py + R02 * pz
+        ry = R10 * px + R11 * py + R12 * pz
+        rz = R20 * px + R21 * py + R22 * pz
+        dx = h0 + rx - base[i, 0]
+        dy = h1 + ry - base[i, 1]
+        dz = h2 + rz - base[i, 2]
+        Li = np.sqrt(dx * dx + dy * dy + dz * dz)
+        iL = 1.0 / Li
+        nx, ny, nz = dx * iL, dy * iL, dz * iL
+        j3 = ry * nz - rz * ny
+        j4 = rz * nx - rx * nz
+        j5 = rx * ny - ry * nx
+        Jt[i, 0] = nx
+        Jt[i, 1] = ny
+        Jt[i, 2] = nz
+        Jt[i, 3] = j3
+        Jt[i, 4] = j4
+        Jt[i, 5] = j5
+        l = Li - L0[i]
+        ld = nx * v0 + ny * v1 + nz * v2 + j3 * w0 + j4 * w1 + j5 * w2
         m_air = x[12 + i]
         T = x[18 + i]
-        V = prm[I_VDEAD] + A * l
-        if V < 0.05 * prm[I_VDEAD]:
-            V = 0.05 * prm[I_VDEAD]
+        V = vdead + A * l
+        if V < vmin:
+            V = vmin
         p = m_air * R_GAS * T / V
-        # valve ports
+        # chamber: mass and energy balance (as chamber_rates)
         if valve[i] > 0:
-            q, Tq = _port_flow(ps, prm[I_TS], p, T, prm[I_CS], prm[I_BS], prm[I_RLAM])
-            out[32 + i] = q
-            out[38 + i] = 0.0
+            if ps >= p:
+                q = _orifice(ps, p / ps, qc_supply, bs, inv_1mbs, klam_s, r_lam)
+                Tq = Ts
+            else:
+                q = -_orifice(p, ps / p, crho_s * p * np.sqrt(T0 / T), bs, inv_1mbs, klam_s, r_lam)
+                Tq = T
+            q_in = q
+            q_out = 0.0
         else:
-            q, Tq = _port_flow(p, T, pa, prm[I_TS], prm[I_CE], prm[I_BE], prm[I_RLAM])
-            q = -q
-            out[32 + i] = 0.0
-            out[38 + i] = -q
-        # chamber: mass and energy (q > 0 into the chamber)
-        Vd = A * ld
-        Qw = prm[I_HT] * prm[I_WALLA] * (prm[I_TWALL] - T)
+            if p >= pa:
+                q = -_orifice(p, pa / p, crho_e * p * np.sqrt(T0 / T), be, inv_1mbe, klam_e, r_lam)
+                Tq = T
+            else:
+                q = _orifice(pa, p / pa, qc_atm, be, inv_1mbe, klam_e, r_lam)
+                Tq = Ts
+            q_in = 0.0
+            q_out = -q
+        Qw = hA * (Twall - T)
         if q > 0:
             e_in = q * (CP * Tq - CV * T)
         else:
             e_in = q * R_GAS * T
         out[12 + i] = q
-        out[18 + i] = (e_in - p * Vd + Qw) / (m_air * CV)
+        out[18 + i] = (e_in - p * (A * ld) + Qw) / (m_air * CV)
+        out[32 + i] = q_in
+        out[38 + i] = q_out
         # LuGre friction on the seal
-        fc = prm[I_FC] + prm[I_FCP] * max(p - pa, 0.0)
-        fs = fc * prm[I_FSR]
-        vr = ld / prm[I_VS]
-        g = fc + (fs - fc) * np.exp(-vr * vr)
+        fc = fc0 + fcp * max(p - pa, 0.0)
+        vr = ld * inv_vs
+        vr2 = vr * vr
+        if vr2 < 60.0:
+            g = fc + (fc * fsr - fc) * np.exp(-vr2)
+        else:
+            g = fc   # exp(-60) < 1e-26
         z = x[24 + i]
-        zd = ld - prm[I_S0] * abs(ld) * z / g
+        zd = ld - s0 * abs(ld) * z / g
         out[24 + i] = zd
-        ff = prm[I_S0] * z + prm[I_S1] * zd + prm[I_BV] * ld
+        ff = s0 * z + s1 * zd + bv * ld
         # end stops: penalty spring-damper that only pushes
         fstop = 0.0
         if l < 0.0:
-            fstop = -prm[I_KSTOP] * l - prm[I_CSTOP] * ld
+            fstop = -kstop * l - cstop * ld
             if fstop < 0.0:
                 fstop = 0.0
-        elif l > prm[I_STROKE]:
-            fstop = -prm[I_KSTOP] * (l - prm[I_STROKE]) - prm[I_CSTOP] * ld
+        elif l > stroke:
+            fstop = -kstop * (l - stroke) - cstop * ld
             if fstop > 0.0:
                 fstop = 0.0
-        f_leg[i] = A * (p - pa) - (prm[I_F0] + prm[I_KS] * l) - ff + fstop - flink[i]
+        f_leg[i] = A * (p - pa) - (f0 + ks * l) - ff + fstop - flink[i]
     # platform: rigid body about the origin with its centre of mass at c
     M = prm[I_M]
     cz = prm[I_COMZ]
-    c0, c1, c2 = R[0, 2] * cz, R[1, 2] * cz, R[2, 2] * cz
-    cc = c0 * c0 + c1 * c1 + c2 * c2
-    cv = (c0, c1, c2)
-    for a in range(3):
-        for bb in range(a, 3):
-            v = (R[a, 0] * prm[I_IXX] * R[bb, 0] + R[a, 1] * prm[I_IYY] * R[bb, 1]
-                 + R[a, 2] * prm[I_IZZ] * R[bb, 2]) - M * cv[a] * cv[bb]
-            if a == bb:
-                v += M * cc
-            Mm[3 + a, 3 + bb] = v
-            Mm[3 + bb, 3 + a] = v
-    for a in range(3):
-        for bb in range(3):
-            Mm[a, bb] = M if a == bb else 0.0
-    # M [c]x blocks: Mm[0:3, 3:6] = -M [c]x, Mm[3:6, 0:3] = M [c]x
-    Mm[0, 3] = 0.0
-    Mm[0, 4] = M * c2
-    Mm[0, 5] = -M * c1
-    Mm[1, 3] = -M * c2
-    Mm[1, 4] = 0.0
-    Mm[1, 5] = M * c0
-    Mm[2, 3] = M * c1
-    Mm[2, 4] = -M * c0
-    Mm[2, 5] = 0.0
-    for a in range(3):
-        for bb in range(3):
-            Mm[3 + a, bb] = Mm[bb, 3 + a]
+    Ixx, Iyy, Izz = prm[I_IXX], prm[I_IYY], prm[I_IZZ]
+    c0, c1, c2 = R02 * cz, R12 * cz, R22 * cz
+    Mcc = M * (c0 * c0 + c1 * c1 + c2 * c2)
+    # inertia about the origin, base frame: R I_c R^T - M c c^T + M |c|^2 1
+    I00 = R00 * Ixx * R00 + R01 * Iyy * R01 + R02 * Izz * R02 - M * c0 * c0 + Mcc
+    I01 = R00 * Ixx * R10 + R01 * Iyy * R11 + R02 * Izz * R12 - M * c0 * c1
+    I02 = R00 * Ixx * R20 + R01 * Iyy * R21 + R02 * Izz * R22 - M * c0 * c2
+    I11 = R10 * Ixx * R10 + R11 * Iyy * R11 + R12 * Izz * R12 - M * c1 * c1 + Mcc
+    I12 = R10 * Ixx * R20 + R11 * Iyy * R21 + R12 * Izz * R22 - M * c1 * c2
+    I22 = R20 * Ixx * R20 + R21 * Iyy * R21 + R22 * Izz * R22 - M * c2 * c2 + Mcc
+    # lower triangle of the mass matrix (all that the Cholesky solve reads)
+    Mm[0, 0] = M
+    Mm[1, 0] = 0.0
+    Mm[1, 1] = M
+    Mm[2, 0] = 0.0
+    Mm[2, 1] = 0.0
+    Mm[2, 2] = M
+    # M [c]x block: Mm[3:6, 0:3] = M [c]x
+    Mm[3, 0] = 0.0
+    Mm[3, 1] = -M * c2
+    Mm[3, 2] = M * c1
+    Mm[4, 0] = M * c2
+    Mm[4, 1] = 0.0
+    Mm[4, 2] = -M * c0
+    Mm[5, 0] = -M * c1
+    Mm[5, 1] = M * c0
+    Mm[5, 2] = 0.0
+    Mm[3, 3] = I00
+    Mm[4, 3] = I01
+    Mm[4, 4] = I11
+    Mm[5, 3] = I02
+    Mm[5, 4] = I12
+    Mm[5, 5] = I22
+    # rods reflected through J, leg forces through J^T
     mr = prm[I_MROD]
     for a in range(6):
         s = 0.0
         for i in range(6):
             s += Jt[i, a] * f_leg[i]
         W[a] = s
-        for bb in range(a, 6):
+        for bb in range(a + 1):
             s = 0.0
             for i in range(6):
                 s += Jt[i, a] * Jt[i, bb]
             Mm[a, bb] += mr * s
-            if bb != a:
-                Mm[bb, a] += mr * s
-    w0, w1, w2 = x[9], x[10], x[11]
     # gravity at the centre of mass: F = (0, 0, -M g), tau = c x F
     Fgz = -M * prm[I_G]
     W[2] += Fgz
@@ -285,31 +416,23 @@ def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     W[0] -= M * (w1 * wc2 - w2 * wc1)
     W[1] -= M * (w2 * wc0 - w0 * wc2)
     W[2] -= M * (w0 * wc1 - w1 * wc0)
-    I0 = 0.0
-    I1 = 0.0
-    I2 = 0.0
-    for bb in range(3):
-        wb = x[9 + bb]
-        I0 += (R[0, 0] * prm[I_IXX] * R[bb, 0] + R[0, 1] * prm[I_IYY] * R[bb, 1]
-               + R[0, 2] * prm[I_IZZ] * R[bb, 2] - M * c0 * cv[bb] + (M * cc if bb == 0 else 0.0)) * wb
-        I1 += (R[1, 0] * prm[I_IXX] * R[bb, 0] + R[1, 1] * prm[I_IYY] * R[bb, 1]
-               + R[1, 2] * prm[I_IZZ] * R[bb, 2] - M * c1 * cv[bb] + (M * cc if bb == 1 else 0.0)) * wb
-        I2 += (R[2, 0] * prm[I_IXX] * R[bb, 0] + R[2, 1] * prm[I_IYY] * R[bb, 1]
-               + R[2, 2] * prm[I_IZZ] * R[bb, 2] - M * c2 * cv[bb] + (M * cc if bb == 2 else 0.0)) * wb
-    W[3] -= w1 * I2 - w2 * I1
-    W[4] -= w2 * I0 - w0 * I2
-    W[5] -= w0 * I1 - w1 * I0
+    Iw0 = I00 * w0 + I01 * w1 + I02 * w2
+    Iw1 = I01 * w0 + I11 * w1 + I12 * w2
+    Iw2 = I02 * w0 + I12 * w1 + I22 * w2
+    W[3] -= w1 * Iw2 - w2 * Iw1
+    W[4] -= w2 * Iw0 - w0 * Iw2
+    W[5] -= w0 * Iw1 - w1 * Iw0
     # finger through its pad
     fpad = 0.0
     if fing[9] > 0.5:
-        rc0 = R[0, 0] * fing[6] + R[0, 1] * fing[7] + R[0, 2] * fing[8]
-        rc1 = R[1, 0] * fing[6] + R[1, 1] * fing[7] + R[1, 2] * fing[8]
-        rc2 = R[2, 0] * fing[6] + R[2, 1] * fing[7] + R[2, 2] * fing[8]
+        rc0 = R00 * fing[6] + R01 * fing[7] + R02 * fing[8]
+        rc1 = R10 * fing[6] + R11 * fing[7] + R12 * fing[8]
+        rc2 = R20 * fing[6] + R21 * fing[7] + R22 * fing[8]
         d0, d1, d2 = fing[3], fing[4], fing[5]
-        s_surf = d0 * (x[0] + rc0 - fing[0]) + d1 * (x[1] + rc1 - fing[1]) + d2 * (x[2] + rc2 - fing[2])
-        vc0 = x[6] + w1 * rc2 - w2 * rc1
-        vc1 = x[7] + w2 * rc0 - w0 * rc2
-        vc2 = x[8] + w0 * rc1 - w1 * rc0
+        s_surf = d0 * (h0 + rc0 - fing[0]) + d1 * (h1 + rc1 - fing[1]) + d2 * (h2 + rc2 - fing[2])
+        vc0 = v0 + w1 * rc2 - w2 * rc1
+        vc1 = v1 + w2 * rc0 - w0 * rc2
+        vc2 = v2 + w0 * rc1 - w1 * rc0
         delta = x[30] - s_surf
         ddelta = x[31] - (d0 * vc0 + d1 * vc1 + d2 * vc2)
         if delta > 0.0:
@@ -330,14 +453,13 @@ def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
         out[31] = 0.0
     _chol_solve6(Mm, W, Lm, yv, acc)
     # pose kinematics: roll-pitch-yaw rates from the angular velocity (inverse of E)
-    ct, st = np.cos(x[4]), np.sin(x[4])
-    cps, sps = np.cos(x[5]), np.sin(x[5])
     phid = (cps * w0 + sps * w1) / ct
+    out[0] = v0
+    out[1] = v1
+    out[2] = v2
     out[3] = phid
     out[4] = -sps * w0 + cps * w1
     out[5] = w2 + st * phid
-    for a in range(3):
-        out[a] = x[6 + a]
     for a in range(6):
         out[6 + a] = acc[a]
     return fpad
@@ -435,52 +557,38 @@ def schedule_period(duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_
     return nseg
 
 
-@njit(cache=True)
-def _rk4(x, dt, valve, fp0, fp1, fl0, fl1, tau0, Tp, prm, base, plat, L0, fing, k1, k2, k3, k4, xt, ws):
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _rk4(x, dt, valve, fp0, fp1, fl0, fl1, tau0, Tp, prm, base, plat, L0, fing, k1, k2, k3, k4, xt, fl, ws):
+    """One classic RK4 step of ``dt`` from ``tau0`` (s into the period); ``fl`` (6,) scratch."""
     n = x.shape[0]
-    fl = np.empty(6)
     a0 = tau0 / Tp
     a1 = (tau0 + 0.5 * dt) / Tp
     a2 = (tau0 + dt) / Tp
+    hdt = 0.5 * dt
     for i in range(6):
         fl[i] = fl0[i] + (fl1[i] - fl0[i]) * a0
     rhs(x, valve, fp0 + (fp1 - fp0) * a0, fl, prm, base, plat, L0, fing, k1, ws)
     for j in range(n):
-        xt[j] = x[j] + 0.5 * dt * k1[j]
+        xt[j] = x[j] + hdt * k1[j]
     for i in range(6):
         fl[i] = fl0[i] + (fl1[i] - fl0[i]) * a1
     rhs(xt, valve, fp0 + (fp1 - fp0) * a1, fl, prm, base, plat, L0, fing, k2, ws)
     for j in range(n):
-        xt[j] = x[j] + 0.5 * dt * k2[j]
+        xt[j] = x[j] + hdt * k2[j]
     rhs(xt, valve, fp0 + (fp1 - fp0) * a1, fl, prm, base, plat, L0, fing, k3, ws)
     for j in range(n):
         xt[j] = x[j] + dt * k3[j]
     for i in range(6):
         fl[i] = fl0[i] + (fl1[i] - fl0[i]) * a2
     rhs(xt, valve, fp0 + (fp1 - fp0) * a2, fl, prm, base, plat, L0, fing, k4, ws)
+    c = dt / 6.0
     for j in range(n):
-        x[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        x[j] += c * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
 @njit(cache=True)
-def advance_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
-                   max_step, open_time):
-    """Integrate ``x`` over one PWM period, segment by segment, with RK4 steps.
-
-    Each segment (constant valve state) is cut into ``ceil(len / max_step)`` equal
-    steps.  ``open_time`` (6,) receives the time each valve spent open to supply.
-    Finger push and link forces vary linearly across the period (``fp0 -> fp1``,
-    ``fl0 -> fl1``).  Returns the number of RK4 steps taken.
-    """
-    n = x.shape[0]
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    xt = np.empty(n)
-    valve = np.empty(6, dtype=np.int64)
-    ws = (np.empty(6), np.empty((6, 3)), np.empty((6, 3)), np.empty((6, 6)), np.empty((3, 3)),
-          np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((6, 6)), np.empty(6), np.empty(6))
+def _advance(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
+             max_step, open_time, k1, k2, k3, k4, xt, fl, valve, ws):
     steps = 0
     for i in range(6):
         open_time[i] = 0.0
@@ -498,8 +606,58 @@ def advance_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, pla
                 open_time[i] += span
         for j in range(m):
             _rk4(x, dt, valve, fp0, fp1, fl0, fl1, t_a + j * dt, Tp, prm, base, plat, L0, fing,
-                 k1, k2, k3, k4, xt, ws)
+                 k1, k2, k3, k4, xt, fl, ws)
             steps += 1
+    return steps
+
+
+@njit(cache=True)
+def advance_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
+                   max_step, open_time):
+    """Integrate ``x`` over one PWM period, segment by segment, with RK4 steps.
+
+    Each segment (constant valve state) is cut into ``ceil(len / max_step)`` equal
+    steps.  ``open_time`` (6,) receives the time each valve spent open to supply.
+    Finger push and link forces vary linearly across the period (``fp0 -> fp1``,
+    ``fl0 -> fl1``).  Returns the number of RK4 steps taken.
+    """
+    n = x.shape[0]
+    ws = (np.empty(6), np.empty((6, 3)), np.empty((6, 3)), np.empty((6, 6)), np.empty((3, 3)),
+          np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((6, 6)), np.empty(6), np.empty(6))
+    return _advance(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
+                    max_step, open_time, np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+                    np.empty(n), np.empty(6), np.empty(6, dtype=np.int64), ws)
+
+
+@njit(cache=True)
+def step_period(x, duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s, ev_n, seg_t, seg_v,
+                fp0, fp1, fl0, fl1, prm, base, plat, L0, fing, max_step, open_time, d_out,
+                flows_in, flows_out):
+    """One PWM period in one call: :func:`schedule_period` then :func:`advance_period`.
+
+    ``duties`` (6,) are clipped to [0, 1] into ``d_out``; ``flows_in`` / ``flows_out``
+    receive the mean supply and exhaust mass flows over the period (kg/s).  The other
+    arguments are those of the two functions.  Returns the number of RK4 steps.
+    """
+    for i in range(6):
+        d = duties[i]
+        if d < 0.0:
+            d = 0.0
+        elif d > 1.0:
+            d = 1.0
+        d_out[i] = d
+    nseg = schedule_period(d_out, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s, ev_n,
+                           seg_t, seg_v)
+    m_in0 = np.empty(6)
+    m_out0 = np.empty(6)
+    for i in range(6):
+        m_in0[i] = x[32 + i]
+        m_out0[i] = x[38 + i]
+    steps = advance_period(x, nseg, seg_t, seg_v, T, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
+                           max_step, open_time)
+    for i in range(6):
+        flows_in[i] = (x[32 + i] - m_in0[i]) / T
+        flows_out[i] = (x[38 + i] - m_out0[i]) / T
     return steps
 
 
@@ -526,11 +684,13 @@ def aux_outputs(x, valve, fpush, flink, prm, base, plat, L0, fing):
         if V < 0.05 * prm[I_VDEAD]:
             V = 0.05 * prm[I_VDEAD]
         pg[i] = x[12 + i] * R_GAS * x[18 + i] / V - prm[I_PA]
-    out = np.empty(x.shape[0])
-    ws = (np.empty(6), np.empty((6, 3)), np.empty((6, 3)), np.empty((6, 6)), np.empty((3, 3)),
-          np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((6, 6)), np.empty(6), np.empty(6))
-    fpad = rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws)
     R = rot_rpy(h[3], h[4], h[5])
+    fpad = 0.0
+    if fing[9] > 0.5:
+        out = np.empty(x.shape[0])
+        ws = (np.empty(6), np.empty((6, 3)), np.empty((6, 3)), np.empty((6, 6)), np.empty((3, 3)),
+              np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((6, 6)), np.empty(6), np.empty(6))
+        fpad = rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws)
     rc = R @ fing[6:9]
     cp = np.array([h[0] + rc[0], h[1] + rc[1], h[2] + rc[2]])
     return rod, rodv, pg, fpad, cp

@@ -164,20 +164,20 @@ class SimulatedRig:
     def step(self, duties) -> None:
         """Advance one PWM period with ``duties`` (6, in [0, 1]) applied from now."""
         T = self.period_s
-        d = np.clip(np.asarray(duties, float).reshape(6), 0.0, 1.0)
         v = self.rig.valve
         t0 = self.t_s
-        nseg = core.schedule_period(d, T, v.opening_delay_s, v.closing_delay_s, v.pwm_resolution_s,
-                                    self._coil_prev, self._valve_now, self._ev_t, self._ev_s,
-                                    self._ev_n, self._seg_t, self._seg_v)
-        m_in0 = self.x[32:38].copy()
-        m_out0 = self.x[38:44].copy()
-        self.rk4_steps += core.advance_period(
-            self.x, nseg, self._seg_t, self._seg_v, T, self._push(t0), self._push(t0 + T),
+        d = np.empty(6)
+        flows_in = np.empty(6)
+        flows_out = np.empty(6)
+        # one compiled call: duty clipping, valve schedule, RK4 over the period, mean flows
+        self.rk4_steps += core.step_period(
+            self.x, np.ascontiguousarray(duties, dtype=float).reshape(6), T, v.opening_delay_s,
+            v.closing_delay_s, v.pwm_resolution_s, self._coil_prev, self._valve_now, self._ev_t,
+            self._ev_s, self._ev_n, self._seg_t, self._seg_v, self._push(t0), self._push(t0 + T),
             self._flink(t0), self._flink(t0 + T), self.prm, self._base, self._plat, self._L0,
-            self._fing, self.rig.integrator.max_step_s, self._open_time)
-        self._flows_in = (self.x[32:38] - m_in0) / T
-        self._flows_out = (self.x[38:44] - m_out0) / T
+            self._fing, self.rig.integrator.max_step_s, self._open_time, d, flows_in, flows_out)
+        self._flows_in = flows_in
+        self._flows_out = flows_out
         self._last_duties = d
         self.k += 1
 

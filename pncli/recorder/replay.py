@@ -32,6 +32,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from pncli.errors import PncliError
 from pncli.recorder.reader import RecordReader
 from pncli.recorder.scene import (geometry_from_metadata, hemisphere_wire, leg_segments,
                                   pose_track)
@@ -258,17 +259,22 @@ def replay(rd: RecordReader, *, spawn: bool = False, connect: str | None = None,
     rec = rr.RecordingStream(application_id="pncli", send_properties=True)
     name = " ".join(str(run[k]) for k in ("experiment", "backend", "created_utc") if run.get(k))
     bp = blueprint()
-    if save is not None:
-        rec.save(save, default_blueprint=bp)
-        speed = 0.0
-    elif connect is not None:
-        rec.connect_grpc(connect, default_blueprint=bp)
-    else:
-        rec.spawn(default_blueprint=bp)
+    where = save or connect or "a spawned viewer"
     try:
-        rec.send_recording_name(name or rd.path.stem)
-        notes = send(rd, rec, speed=speed)
-        rec.flush()
-    finally:
-        rec.disconnect()
+        if save is not None:
+            rec.save(save, default_blueprint=bp)
+            speed = 0.0
+        elif connect is not None:
+            rec.connect_grpc(connect, default_blueprint=bp)
+        else:
+            rec.spawn(default_blueprint=bp)
+        try:
+            rec.send_recording_name(name or rd.path.stem)
+            notes = send(rd, rec, speed=speed)
+            rec.flush()
+        finally:
+            rec.disconnect()
+    except (RuntimeError, OSError, ValueError) as e:
+        msg = " ".join(str(e).split())
+        raise PncliError(f"replay to {where} failed: {msg}") from None
     return notes

@@ -18,6 +18,7 @@ import contextlib
 import math
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -44,23 +45,36 @@ _MEDIA_TYPES = {".toml": "application/toml", ".json": "application/json",
 
 #: Signals held back while the MCAP writer updates its state (a KeyboardInterrupt in the
 #: middle of ``add_message`` would leave a message index pointing past the chunk data).
-_DEFERRED = {signal.SIGINT, signal.SIGTERM}
-_CAN_DEFER = hasattr(signal, "pthread_sigmask")
+_DEFERRED = (signal.SIGINT, signal.SIGTERM)
 #: Messages buffered before they are handed to the MCAP writer in one go.
 _BATCH = 32
 
 
 @contextlib.contextmanager
 def _signals_deferred():
-    """Hold SIGINT and SIGTERM until the block is done (no-op where unsupported)."""
-    if not _CAN_DEFER:
+    """Hold back Python-level SIGINT/SIGTERM handlers until the block is done.
+
+    Python runs signal handlers in the main thread only, between bytecodes; inside the
+    block a handler that just notes the signal replaces the installed one, which is
+    called once the block is over (so ``KeyboardInterrupt`` is raised after it).  In
+    other threads there is nothing to defer.
+    """
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _DEFERRED)
+    caught: list[int] = []
+    old = {}
+    for sig in _DEFERRED:
+        handler = signal.getsignal(sig)
+        if callable(handler):
+            old[sig] = signal.signal(sig, lambda signum, frame: caught.append(signum))
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(caught):
+            old[sig](sig, None)
 
 
 class _DirectFile:
@@ -155,20 +169,24 @@ class Recorder:
                 "none": CompressionType.NONE}.get(compression)
         if comp is None:
             raise ValueError(f"compression must be zstd, lz4 or none, got {compression!r}")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = _DirectFile(self.path)
-        self._writer = Writer(self._file, chunk_size=int(chunk_size), compression=comp)
-        self._writer.start(profile="", library=f"pncli/{__version__}")
         meta = dict(metadata or {})
         run = dict(meta.pop("run", {}) or {})
         run.setdefault("format", RECORD_FORMAT)
         run.setdefault("pncli_version", __version__)
         run.setdefault("created_utc", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
-        self._writer.add_metadata("run", md.encode(run))
+        records = {"run": md.encode(run)}
         for name, record in meta.items():
+            if name == "summary":
+                raise ValueError("metadata record name 'summary' is reserved for finish()")
             if not isinstance(record, dict):
                 raise TypeError(f"metadata record {name!r} must be a dict, got {type(record).__name__}")
-            self._writer.add_metadata(str(name), md.encode(record))
+            records[str(name)] = md.encode(record)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = _DirectFile(self.path)
+        self._writer = Writer(self._file, chunk_size=int(chunk_size), compression=comp)
+        self._writer.start(profile="", library=f"pncli/{__version__}")
+        for name, record in records.items():
+            self._writer.add_metadata(name, record)
         now = time.time_ns()
         for name, data in (attachments or {}).items():
             if isinstance(data, str):
@@ -182,8 +200,9 @@ class Recorder:
         cid = self._channels.get(topic)
         if cid is None:
             tt = topic_type(topic)
-            sid = self._writer.register_schema(tt.schema_name, "protobuf", tt.schema_data)
-            cid = self._writer.register_channel(topic, "protobuf", sid)
+            with _signals_deferred():
+                sid = self._writer.register_schema(tt.schema_name, "protobuf", tt.schema_data)
+                cid = self._writer.register_channel(topic, "protobuf", sid)
             self._channels[topic] = cid
             self._seq[topic] = 0
         return cid

@@ -1,0 +1,149 @@
+"""Click commands of the serial backend: ``emulate`` and ``calibrate-sensors``.
+
+They are plain :class:`click.Command` objects; the main ``pncli`` group registers them
+(``cli.add_command(emulate)``, ``cli.add_command(calibrate_sensors)``).
+``python -m pncli.emulator`` runs ``emulate`` on its own.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import signal
+import sys
+import threading
+
+import click
+
+from pncli.backends.base import LinkLost
+from pncli.backends.serial.calibrate import collect_rest_counts, offsets_from_rest
+from pncli.backends.serial.calibration import save_calibration
+from pncli.backends.serial.host import open_serial_backend
+from pncli.errors import PncliError
+
+__all__ = ["emulate", "calibrate_sensors", "open_serial_backend"]
+
+
+def _err(line: str) -> None:
+    click.echo(line, err=True)
+
+
+@click.command("emulate")
+@click.option("--pty", "use_pty", is_flag=True, default=False,
+              help="Serve on a new pseudo-terminal (the default transport).")
+@click.option("--tcp", "tcp", metavar="HOST:PORT", default=None,
+              help="Serve on a loopback TCP port instead (PORT 0 = any free port).")
+@click.option("--mode", type=click.Choice(["realtime", "lockstep"]), default="realtime", show_default=True,
+              help="realtime: 10 ms ticks on absolute deadlines; lockstep: one tick per command (tests).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Plant seed (sensor offsets and noise).")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default=None,
+              help="Rig parameter file (default: the packaged rig.toml).")
+@click.option("--initial", type=click.Choice(["vented", "home"]), default="vented", show_default=True,
+              help="Initial plant state.")
+@click.option("--faults", "faults_path", type=click.Path(dir_okay=False), default=None,
+              help="Fault plan TOML (see pncli.emulator.faults).")
+@click.option("--fault-log", "fault_log", type=click.Path(dir_okay=False), default=None,
+              help="Also write every injected fault to this file (JSON lines).")
+@click.option("--stats", "stats_path", type=click.Path(dir_okay=False), default=None,
+              help="Write device-side statistics (JSON) here on exit.")
+def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log, stats_path):
+    """Emulate the rig firmware on a pty or a TCP port until Ctrl-C.
+
+    Line 1 of stdout is the port to give the host (a /dev/pts path or a socket://
+    URL); faults and the final statistics go to stderr.
+    """
+    from pncli.emulator import (DeviceModel, Emulator, FaultInjector, PtyTransport, TcpTransport,
+                                load_fault_plan, parse_host_port)
+    from pncli.plant.params import load_rig
+
+    if use_pty and tcp:
+        raise click.UsageError("--pty and --tcp are exclusive")
+    rig = load_rig(rig_path)
+    plan = load_fault_plan(faults_path) if faults_path else None
+    logf = open(fault_log, "w", encoding="utf-8") if fault_log else None
+
+    def on_fault(rec):
+        _err(rec.line())
+        if logf is not None:
+            logf.write(json.dumps(rec.as_dict()) + "\n")
+            logf.flush()
+
+    injector = FaultInjector(plan, on_fault=on_fault)
+    device = DeviceModel(rig, seed=seed, initial=initial, lockstep=(mode == "lockstep"),
+                         protocol_version=plan.protocol_version if plan else None,
+                         schema_hash=plan.schema_hash if plan else None, boot_seed=seed)
+    try:
+        if tcp:
+            try:
+                host, port = parse_host_port(tcp)
+            except ValueError as e:
+                raise click.BadParameter(str(e), param_hint="--tcp") from None
+            try:
+                transport = TcpTransport(host, port)
+            except OSError as e:
+                raise PncliError(f"--tcp {tcp}: cannot listen: {e.strerror or e}") from None
+        else:
+            transport = PtyTransport()
+    except BaseException:
+        if logf is not None:
+            logf.close()
+        raise
+    emu = Emulator(device, transport, mode=mode, faults=injector, log=_err)
+    click.echo(transport.url)
+    sys.stdout.flush()
+    _err(f"emulating rig '{rig.name}' (seed {seed}, {mode}, period {device.period_us} us) on {transport.url}; "
+         "Ctrl-C to stop")
+    old_term = None
+    if threading.current_thread() is threading.main_thread():
+        old_term = signal.signal(signal.SIGTERM, lambda *_: emu.stop())
+    try:
+        emu.run()
+    except KeyboardInterrupt:
+        emu.stopped_reason = "interrupted"
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+        transport.close()
+        stats = emu.stats()
+        if logf is not None:
+            logf.close()
+        if stats_path:
+            with open(stats_path, "w", encoding="utf-8") as f:
+                json.dump(stats, f, indent=2)
+        _err("emulator stats: " + json.dumps(stats))
+
+
+@click.command("calibrate-sensors")
+@click.option("--port", required=True, help="Serial port or socket:// URL of the rig.")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
+              help="Calibration TOML to write.")
+@click.option("--samples", type=click.IntRange(10, 1_000_000), default=200, show_default=True,
+              help="Samples to average (100 per second).")
+@click.option("--calibration", "base_path", type=click.Path(dir_okay=False), default=None,
+              help="Keep the gains of this calibration file (default: the device's nominal gains).")
+@click.option("--timeout", "timeout_s", type=float, default=2.0, show_default=True,
+              help="Connection timeout, s.")
+def calibrate_sensors(port, out_path, samples, base_path, timeout_s):
+    """Zero the sensors: record N samples of the rig vented at rest and write the offsets.
+
+    Vent the rig (no run active), let it come to rest on its retracted stops and touch
+    nothing.  The device stays DISARMED throughout.
+    """
+    backend = open_serial_backend(port, base_path, timeout_s=timeout_s, arm_on_command=False)
+    try:
+        backend.connect()
+        counts = collect_rest_counts(backend, samples)
+    except LinkLost as e:
+        raise PncliError(str(e)) from None
+    finally:
+        backend.disconnect()
+    cal = offsets_from_rest(counts, backend.calibration, source=str(out_path))
+    ack = backend.device
+    header = {"port": port, "samples": int(samples),
+              "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+              "device_boot_id": int(ack.boot_id) if ack is not None else 0}
+    save_calibration(cal, out_path, header)
+    click.echo(f"wrote {out_path} from {samples} samples on {port}")
+    click.echo("pot offsets (counts): " + " ".join(f"{x:.2f}" for x in cal.pot_offset))
+    click.echo("pressure offsets (counts): " + " ".join(f"{x:.2f}" for x in cal.pressure_offset))
+    click.echo(f"force offset (counts): {cal.force_offset:.2f}")

@@ -1,0 +1,29 @@
+"""``python -m pncli.emulator``: the ``emulate`` command without the main ``pncli`` group."""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from pncli.errors import PncliError
+
+
+def main(argv=None) -> int:
+    """Run ``emulate``; a :class:`~pncli.errors.PncliError` prints ``error: ...`` and returns 2."""
+    from pncli.backends.serial.cli import emulate
+    try:
+        emulate.main(args=argv, prog_name="python -m pncli.emulator", standalone_mode=False)
+    except PncliError as e:
+        click.echo(f"error: {e}", err=True)
+        return 2
+    except click.exceptions.Abort:
+        return 130
+    except click.ClickException as e:
+        e.show()
+        return e.exit_code
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,78 @@
+"""Kinematics: IK/FK round trip, Jacobian against finite differences, Eq. 9, the centre."""
+
+import numpy as np
+import pytest
+
+from pncli.errors import KinematicsError
+from pncli.kinematics import PAPER_JTJ_DIAG
+
+
+def random_poses(geometry, rng, n):
+    """Poses with every rod inside the stroke (rejection sampling)."""
+    out = []
+    scale = np.array([6e-3, 6e-3, 5e-3, 0.08, 0.08, 0.1])
+    while len(out) < n:
+        h = rng.uniform(-1, 1, 6) * scale
+        if geometry.in_stroke(h):
+            out.append(h)
+    return np.array(out)
+
+
+def test_ik_fk_round_trip_1000_poses(geometry, rng):
+    poses = random_poses(geometry, rng, 1000)
+    worst_pose, worst_len = 0.0, 0.0
+    for h in poses:
+        l = geometry.inverse(h)
+        fk = geometry.forward(l, h0=np.zeros(6), tol_m=1e-12, max_iter=30)
+        assert fk.converged
+        worst_pose = max(worst_pose, np.max(np.abs(fk.h - h)))
+        worst_len = max(worst_len, np.max(np.abs(geometry.inverse(fk.h) - l)))
+    assert worst_pose < 1e-9
+    assert worst_len < 1e-11
+
+
+def test_jacobian_matches_finite_differences(geometry, rng):
+    for h in random_poses(geometry, rng, 50):
+        J = geometry.jacobian(h)
+        eps = 1e-7
+        Jfd = np.empty((6, 6))
+        for k in range(6):
+            e = np.zeros(6)
+            e[k] = eps
+            Jfd[:, k] = (geometry.inverse(h + e) - geometry.inverse(h - e)) / (2 * eps)
+        np.testing.assert_allclose(J, Jfd, rtol=1e-6, atol=1e-9)
+
+
+def test_fk_reports_non_convergence(geometry):
+    l = np.array([0.08, -0.05, 0.08, -0.05, 0.08, -0.05])  # far outside the workspace
+    with pytest.raises(KinematicsError, match="did not converge"):
+        geometry.forward(l, max_iter=2, tol_m=1e-12)
+    res = geometry.forward(l, max_iter=2, tol_m=1e-12, strict=False)
+    assert not res.converged and res.iterations == 2 and res.residual_m > 1e-12
+
+
+def test_eq9_and_compliance_centre(geometry):
+    s = geometry.summary()
+    rel = np.array(s["jtj_diag"]) / PAPER_JTJ_DIAG - 1
+    assert np.all(np.abs(rel) < 0.15), rel
+    assert s["max_offdiag_ratio"] < 0.01
+    assert abs(s["compliance_center_mm"][2] - 4.6) < 0.3
+
+
+def test_compliance_centre_is_where_coupling_vanishes(geometry):
+    """Away from the centre the translation/rotation coupling of J^T J grows."""
+    M0 = geometry.jtj()
+    base = geometry.base
+    plat = geometry.plat
+    from pncli.kinematics.geometry import _jtj_at
+    home_plat = plat  # platform frame == home frame at h = 0
+    for dz in (-5e-3, 5e-3):
+        M = _jtj_at(base, home_plat, np.array([0, 0, dz]))
+        assert np.abs(M[:3, 3:]).max() > 100 * np.abs(M0[:3, 3:]).max() + 1e-6
+
+
+def test_fit_reproduces_the_stored_geometry(geometry):
+    from pncli.kinematics import StewartGeometry, fit_geometry_to_eq9
+    g, cost = fit_geometry_to_eq9()
+    refit = StewartGeometry(g, geometry.stroke_m)
+    np.testing.assert_allclose(np.diag(refit.jtj()), np.diag(geometry.jtj()), rtol=1e-3)

@@ -1,0 +1,171 @@
+"""Physics of the simulated rig, checked against independent calculations."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from pncli.plant import core
+from pncli.plant.rig import SimulatedRig
+
+
+def params_vector(rig, **changes):
+    p = core.pack_params(rig).copy()
+    for k, v in changes.items():
+        p[getattr(core, k)] = v
+    return p
+
+
+def test_orifice_flow_continuous_at_critical_ratio_and_laminar_limit(rig):
+    v = rig.valve
+    pu, T = 3.0e5, 293.15
+    C, b, rl = v.supply_conductance_m3_per_s_Pa, v.supply_critical_ratio, v.laminar_ratio
+    q = lambda r: core.iso6358_flow(pu, r * pu, T, C, b, rl)
+    qc = C * 1.185 * pu  # choked flow, ISO 6358
+    for r0 in (b, rl):
+        eps = 1e-9
+        assert abs(q(r0 - eps) - q(r0 + eps)) < 1e-6 * qc
+    assert q(0.1) == pytest.approx(qc, rel=1e-12)
+    rs = np.linspace(0, 1, 2001)
+    qs = np.array([q(r) for r in rs])
+    assert np.all(np.diff(qs) <= 1e-18) and qs[-1] == 0.0
+
+
+def test_blocked_chamber_fills_along_the_orifice_law(rig):
+    """Constant volume, adiabatic, valve open: the project's chamber balance against an
+    independent pressure-form integration written here from ISO 6358."""
+    prm = params_vector(rig, I_HT=0.0)
+    V = 2.0e-6
+    pa, ps, Ts = prm[core.I_PA], prm[core.I_PS], prm[core.I_TS]
+    C, b = prm[core.I_CS], prm[core.I_BS]
+    m0 = pa * V / (core.R_GAS * Ts)
+
+    def project(t, y):
+        q, dT, _, _ = core.chamber_rates(y[0], y[1], V, 0.0, 1, prm)
+        return [q, dT]
+
+    def independent(t, y):
+        p = y[0]
+        r = p / ps
+        flow = C * 1.185 * ps * math.sqrt(293.15 / Ts)
+        if r > b:
+            flow *= math.sqrt(max(0.0, 1 - ((r - b) / (1 - b)) ** 2)) if r < 0.995 else \
+                math.sqrt(1 - ((0.995 - b) / (1 - b)) ** 2) * (1 - r) / 0.005
+        return [1.4 * 287.05 * Ts * flow / V]  # dp/dt of adiabatic filling at supply temperature
+
+    t = np.linspace(0, 0.08, 81)
+    a = solve_ivp(project, (0, 0.08), [m0, Ts], t_eval=t, rtol=1e-10, atol=[1e-15, 1e-9], method="LSODA")
+    p_a = a.y[0] * core.R_GAS * a.y[1] / V
+    bsol = solve_ivp(independent, (0, 0.08), [pa], t_eval=t, rtol=1e-10, atol=1e-6, method="LSODA")
+    np.testing.assert_allclose(p_a, bsol.y[0], rtol=2e-4)
+    assert np.all(np.diff(p_a) >= -1e-2)  # Pa: solver noise near the supply
+    assert p_a[-1] > 0.99 * ps and p_a[-1] <= ps * (1 + 1e-9)
+
+
+def test_closed_chamber_conserves_mass_and_follows_the_adiabat(rig):
+    """No flow (zero conductance), no heat transfer, moving piston: m constant, p V^k constant."""
+    prm = params_vector(rig, I_HT=0.0, I_CS=1e-30, I_CE=1e-30)
+    V0, w = 2.0e-6, 40.0
+    Vf = lambda t: V0 * (1 + 0.3 * math.sin(w * t))
+    Vd = lambda t: V0 * 0.3 * w * math.cos(w * t)
+    T0 = 293.15
+    m0 = 2.0e5 * V0 / (core.R_GAS * T0)
+
+    def f(t, y):
+        q, dT, _, _ = core.chamber_rates(y[0], y[1], Vf(t), Vd(t), 0, prm)
+        return [q, dT]
+
+    s = solve_ivp(f, (0, 0.5), [m0, T0], rtol=1e-11, atol=[1e-18, 1e-10], dense_output=True)
+    t = np.linspace(0, 0.5, 200)
+    m, T = s.sol(t)
+    V = np.array([Vf(x) for x in t])
+    p = m * core.R_GAS * T / V
+    assert np.max(np.abs(m / m0 - 1)) < 1e-12
+    np.testing.assert_allclose(p * V ** 1.4, p[0] * V[0] ** 1.4, rtol=1e-7)
+
+
+def test_plant_mass_balance_matches_the_port_flows(rig):
+    s = SimulatedRig(rig, seed=0, initial="home")
+    m0 = s.x[12:18].copy()
+    rng = np.random.default_rng(5)
+    for _ in range(100):
+        s.step(0.3 + 0.3 * rng.random(6))
+    dm = s.x[12:18] - m0
+    flows = s.x[32:38] - s.x[38:44]
+    np.testing.assert_allclose(dm, flows, rtol=1e-6, atol=1e-14)
+
+
+def test_end_stops_hold(rig):
+    s = SimulatedRig(rig, seed=0, initial="vented")
+    s.set_link_force(lambda t: np.full(6, 20.0))  # 20 N pushing every rod in
+    for _ in range(100):
+        s.step(np.zeros(6))
+    rod = s.truth()["rod_m"]
+    assert np.all(np.isfinite(s.x))
+    assert np.all(rod > -0.3e-3) and np.all(rod < 0)
+    s.set_link_force(None)
+    for _ in range(150):
+        s.step(np.ones(6))  # full supply: rods driven onto the extended stop
+    tr = s.truth()
+    assert np.all(np.isfinite(s.x))
+    assert np.all(tr["rod_m"] < rig.cylinder.stroke_m + 0.3e-3)
+    assert np.all(tr["rod_m"] > rig.cylinder.stroke_m - 0.3e-3)
+    assert np.all(np.abs(tr["rod_velocity_m_per_s"]) < 1e-3)
+
+
+def test_valve_delay_is_visible_in_the_pressure_response(rig):
+    def first_period_rise(delay):
+        r = dataclasses.replace(rig, valve=dataclasses.replace(rig.valve, opening_delay_s=delay))
+        s = SimulatedRig(r, seed=0, initial="vented")
+        p0 = s.truth()["pressure_Pa"].copy()
+        s.step(np.ones(6))
+        return float(np.mean(s.truth()["pressure_Pa"] - p0)), s
+    rise2, s2 = first_period_rise(0.002)
+    rise4, _ = first_period_rise(0.004)
+    # choked filling at a nearly constant rate: the rise scales with the open time (8 ms vs 6 ms)
+    assert rise2 / rise4 == pytest.approx(8 / 6, rel=0.1)
+    assert s2.truth()["valve_open_fraction"] == pytest.approx(np.full(6, 0.8), abs=1e-9)
+
+
+def test_short_pulses_are_swallowed_by_the_valve_delays(rig):
+    """A 1 ms coil pulse is shorter than the 2 ms opening delay minus the 1.5 ms closing delay: no flow."""
+    s = SimulatedRig(rig, seed=0, initial="vented")
+    s.step(np.full(6, 0.04))  # 0.4 ms on: opening at 2.0 ms, closing at 1.9 ms -> swallowed
+    assert np.all(s.truth()["valve_open_fraction"] == 0.0)
+    s.step(np.full(6, 0.3))   # 3 ms on: open from 2.0 to 4.5 ms
+    assert s.truth()["valve_open_fraction"] == pytest.approx(np.full(6, 0.25), abs=1e-9)
+
+
+def test_same_seed_same_sensor_stream(rig):
+    def stream(seed):
+        s = SimulatedRig(rig, seed=seed, initial="home")
+        out = []
+        for k in range(50):
+            s.step(np.full(6, 0.4))
+            rod, p, f = s.measure()
+            out.append(np.concatenate([rod, p, [f]]))
+        return np.array(out)
+    a, b, c = stream(7), stream(7), stream(8)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_sensors_quantise_to_their_resolution(rig):
+    s = SimulatedRig(rig, seed=3, initial="home")
+    rod, p, f = s.measure()
+    res = rig.sensors.pot_resolution_m
+    np.testing.assert_allclose(rod / res, np.round(rod / res), atol=1e-6)
+    np.testing.assert_allclose(p / rig.sensors.pressure_resolution_Pa,
+                               np.round(p / rig.sensors.pressure_resolution_Pa), atol=1e-6)
+
+
+def test_home_initial_state_holds_still(rig):
+    """At home with the static holding pressures the platform is at rest (springs + gravity balanced)."""
+    s = SimulatedRig(rig, seed=0, initial="home")
+    from pncli.plant import core as c
+    out = np.empty(c.NX)
+    ws = c.make_workspace()
+    c.rhs(s.x, np.zeros(6, dtype=np.int64), 0.0, np.zeros(6), s.prm, s._base, s._plat, s._L0, s._fing, out, ws)
+    assert np.max(np.abs(out[6:12])) < 1e-6  # accelerations
