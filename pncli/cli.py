@@ -183,6 +183,21 @@ def run_step_response(axis, as_json, **kw):
     _report(_run("step-response", as_json, overrides, **kw), as_json)
 
 
+@run.command("compliance-display")
+@click.option("--kd", type=float, default=None, help="Desired stiffness K_d, N/mm (paper: 5 and 2).")
+@click.option("--alpha", type=float, default=None, help="Contact point alpha, deg (paper: -120).")
+@click.option("--beta", type=float, default=None, help="Contact point beta, deg, 0 < beta <= 90 (paper: 60).")
+@_common_run_options
+def run_compliance_display(kd, alpha, beta, as_json, **kw):
+    """Fig. 10: a finger pushes the shell; contact point and force from the servo alone.
+
+    The device estimates where and how hard it is pushed (Eq. 3, 5, 7, 8; no force sensor
+    in the loop) and displays the stiffness K_d in that direction (Eq. 11, 13-16).
+    """
+    overrides = {k: v for k, v in (("kd_N_per_mm", kd), ("alpha_deg", alpha), ("beta_deg", beta)) if v is not None}
+    _report(_run("compliance-display", as_json, overrides, **kw), as_json)
+
+
 @run.command("open-loop")
 @_common_run_options
 def run_open_loop(as_json, **kw):
@@ -207,32 +222,61 @@ def run_all(as_json, **kw):
         sys.exit(1)
 
 
-# -- plot ------------------------------------------------------------------------------
-@cli.command()
-@click.argument("log")
-@click.option("--out", type=click.Path(), default=None, help="Folder for the figures (default: beside the record).")
-def plot(log, out):
-    """Regenerate every figure of a run from its record alone (no re-simulation)."""
+# -- plot, compare ---------------------------------------------------------------------
+def _experiment_of_record(log):
+    """The record at ``log`` and its experiment object rebuilt from the record alone."""
+    import tomllib
+    from pncli.config.schema import build
     from pncli.experiments.base import ExperimentFile
     from pncli.experiments.registry import get_experiment
     from pncli.recorder import open_record
     from pncli.recorder.runs import resolve_record
-    import tomllib
     path = resolve_record(log)
     rd = open_record(path)
     if rd.truncated:
         click.echo(f"warning: {rd.warning}", err=True)
-    name = rd.metadata.get("run", {}).get("experiment")
-    cls = get_experiment(name)
+    cls = get_experiment(rd.metadata.get("run", {}).get("experiment"))
     text = rd.attachments.get("experiment.toml", b"").decode()
-    from pncli.config.schema import build
     raw = tomllib.loads(text) if text else {}
     params = build(cls.Params, rd.metadata.get("experiment", {}).get("parameters", {}), str(path), "parameters.")
     ef = ExperimentFile(path=path, raw=raw, params=params, reference=raw.get("reference", {}),
                         checks=raw.get("checks", {}), text=text)
+    return path, rd, cls(ef)
+
+
+@cli.command()
+@click.argument("log")
+@click.option("--out", type=click.Path(), default=None, help="Folder for the figures (default: beside the record).")
+def plot(log, out):
+    """Regenerate every figure of a run from its record alone (no re-simulation).
+
+    LOG is a record.mcap or its run folder.  A hardware run and a simulated run give
+    the same figures; the figures a run writes are made by this same code.
+    """
+    path, rd, exp = _experiment_of_record(log)
     out_dir = Path(out) if out else path.parent
     out_dir.mkdir(parents=True, exist_ok=True)
-    for f in cls(ef).figures(rd, out_dir):
+    for f in exp.figures(rd, out_dir):
+        click.echo(f"figure: {f}")
+
+
+@cli.command()
+@click.argument("log_a")
+@click.argument("log_b")
+@click.option("--out", type=click.Path(), default=".", show_default=True, help="Folder for the overlay figures.")
+def compare(log_a, log_b, out):
+    """Overlay two runs of the same experiment (say sim against rig), from their records."""
+    pa, ra, ea = _experiment_of_record(log_a)
+    pb, rb, eb = _experiment_of_record(log_b)
+    if ea.name != eb.name:
+        raise PncliError(f"cannot compare a {ea.name} run with a {eb.name} run")
+    label_b = f"{rb.metadata.get('run', {}).get('backend', 'B')}, {pb.parent.name}"
+    Path(out).mkdir(parents=True, exist_ok=True)
+    try:
+        figs = ea.figures(ra, Path(out), others=[(label_b, rb)])
+    except TypeError:
+        raise PncliError(f"{ea.name} has no overlay figures yet") from None
+    for f in figs:
         click.echo(f"figure: {f}")
 
 

@@ -114,3 +114,26 @@ def test_open_loop_run(tmp_path, capsys):
     s = json.loads(out)
     assert s["status"] == "completed" and (tmp_path / "ol" / "open_loop.png").is_file()
     assert s["metrics"]["rod_max_m"] > 0.01  # duty 0.6 extends the rods toward the stop
+
+
+def test_plot_from_the_record_reproduces_the_run_figures(full_run, tmp_path, capsys):
+    import matplotlib.image as mpimg
+    from pathlib import Path
+    code, out, err = run_cli(["plot", full_run["log"], "--out", str(tmp_path)], capsys)
+    assert code == 0
+    for f in full_run["figures"]:
+        a = mpimg.imread(f)
+        b = mpimg.imread(tmp_path / Path(f).name)
+        assert a.shape == b.shape and np.array_equal(a, b)
+
+
+def test_compare_overlays_two_runs(full_run, tmp_path, capsys):
+    code, out, err = run_cli(["compare", full_run["log"], full_run["log"], "--out", str(tmp_path)], capsys)
+    assert code == 0 and (tmp_path / "compare_fig8a_translation.png").is_file()
+
+
+def test_plot_refuses_what_is_not_a_record(tmp_path, capsys):
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"not an mcap at all")
+    code, out, err = run_cli(["plot", str(bad)], capsys)
+    assert code == 2 and err.startswith("error: ") and err.count("\n") == 1

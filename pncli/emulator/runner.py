@@ -5,8 +5,10 @@ Two clocks:
 ``realtime``
     Tick ``n`` starts at the absolute deadline ``t0 + n * period`` (``time.perf_counter``;
     the wait is a ``select`` on the transport until the deadline, so commands are read
-    as they arrive).  At each tick the device latches the newest command, the SAMPLE is
-    written at once, then the plant is integrated for the period that just started.  A
+    as they arrive).  At each tick the device latches the newest command and the SAMPLE
+    is written at once; the plant is integrated over the period that just started as
+    soon as the host has answered (or :attr:`Emulator.advance_margin_s` before the next
+    tick, whichever comes first).  A
     tick started late by more than :attr:`Emulator.late_threshold_s` is counted and
     flagged (OVERRUN); a lagging loop catches up tick by tick (the physics never skips).
 ``lockstep``
@@ -22,6 +24,8 @@ from __future__ import annotations
 
 import threading
 import time
+
+import numpy as np
 
 from pncli.backends.serial.codec import DecodeError, StreamDecoder, encode
 from pncli.backends.serial.messages import Command, DeviceState, Sample
@@ -57,7 +61,14 @@ class Emulator:
     sent : list of Sample
     """
 
+    #: A tick started later than this is counted in ``late_ticks``.
     late_threshold_s = 0.002
+    #: In real time the plant is integrated once the host has answered the current
+    #: SAMPLE (so the emulator does not compete with the host for the CPU while it
+    #: computes), and at the latest this long before the next tick.
+    advance_margin_s = 0.004
+    #: ... and not sooner than this after the answer (lets the host finish its write).
+    advance_delay_s = 0.0005
 
     def __init__(self, device: DeviceModel, transport: Transport, mode: str = "realtime",
                  faults: FaultPlan | FaultInjector | None = None, record: bool = False, log=None):
@@ -79,6 +90,7 @@ class Emulator:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._sent_at: dict[int, float] = {}
+        self._t_answer = 0.0
         self.round_trip = LatencyRecorder()
         self.tick_lateness = LatencyRecorder()
         self.counters = dict(late_ticks=0, overrun_ticks=0, commands_late=0, commands_missing=0,
@@ -122,24 +134,44 @@ class Emulator:
 
     # -- clocks ------------------------------------------------------------------------------------
     def _warm_up(self) -> None:
-        """Step a throw-away plant once so JIT loading does not delay the first real tick."""
+        """Run a throw-away plant once so JIT loading does not delay the first real ticks."""
         from pncli.plant.rig import SimulatedRig
-        SimulatedRig(self.device.rig, seed=0).step([0.5] * 6)
+        rig = SimulatedRig(self.device.rig, seed=0)
+        rig.measure()
+        rig.step(np.full(6, 0.5))
+        rig.measure()
 
     def _run_realtime(self) -> None:
         self._warm_up()
         T = self.device.plant.period_s
+        dev = self.device
         t_next = time.perf_counter() + T
         tr = self.transport
+        due = False  # the plant still has to be integrated over the current period
         while not self._stop.is_set():
             now = time.perf_counter()
             while now < t_next:
-                if tr.wait_readable(min(t_next - now, 0.05)):
+                wait = t_next - now
+                if due:
+                    t_adv = t_next - self.advance_margin_s
+                    if now >= t_adv or (dev.pending_seq == dev.k and now >= self._t_answer + self.advance_delay_s):
+                        dev.advance()
+                        due = False
+                        now = time.perf_counter()
+                        continue
+                    wait = t_adv - now
+                    if dev.pending_seq == dev.k:
+                        wait = min(wait, self._t_answer + self.advance_delay_s - now)
+                if tr.wait_readable(min(wait, 0.05)):
                     self._pump(now)
                 if self._stop.is_set():
                     return
                 now = time.perf_counter()
             self._pump(now)  # bytes that arrived while the plant was integrating
+            if due:
+                dev.advance()
+                due = False
+                now = time.perf_counter()
             late = now - t_next
             self.tick_lateness.add(late)
             if late > self.late_threshold_s:
@@ -149,7 +181,7 @@ class Emulator:
                 self.device.flag_overrun()
             if not self._tick(t_next):
                 return
-            self.device.advance()
+            due = True
             t_next += T
 
     def _run_lockstep(self) -> None:
@@ -223,6 +255,8 @@ class Emulator:
                     self.round_trip.add(t_rx - t0)
                 if item.seq < dev.k:
                     self.counters["commands_late"] += 1
+                elif item.seq == dev.k:
+                    self._t_answer = t_rx
             replies = dev.receive(item)
             if self.tick_index >= self._stall_until:
                 for r in replies:

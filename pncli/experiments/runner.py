@@ -222,6 +222,7 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
         "status": status,
         "reason": reason,
         "seed": opts.seed,
+        "start_utc": started.isoformat(timespec="seconds"),
         "wall_s": round(wall, 3),
         "wall_control_s": round(ctx.session.wall_control_s, 3) if ctx.session else None,
         "simulated_s": round(ctx.session.t_s, 3) if ctx.session else 0.0,

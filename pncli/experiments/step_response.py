@@ -142,6 +142,9 @@ class StepResponse(Experiment):
             checks.append(Check(f"{a}.max_cross_coupling_pct", cross, lim.get("max_cross_coupling_pct", 5.0)))
         return metrics, checks
 
-    def figures(self, reader, out_dir: Path):
+    def figures(self, reader, out_dir: Path, others=()):
+        """Fig. 8 from the record; ``others`` = ``[(label, reader)]`` overlays further runs."""
         from pncli.plotting.step_response import plot_fig8
-        return plot_fig8(self._segments(reader), self.p, Path(out_dir), reader.metadata.get("run", {}))
+        segs_o = [(lab, self._segments(rd)) for lab, rd in others]
+        return plot_fig8(self._segments(reader), self.p, Path(out_dir), reader.metadata.get("run", {}),
+                         segs_o, prefix="compare_" if others else "")

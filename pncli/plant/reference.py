@@ -50,7 +50,7 @@ def default_atol(rtol: float) -> np.ndarray:
     return rtol * _SCALE
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rhs_at(t, x, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, out, ws):
     """:func:`core.rhs` with the finger push and link forces interpolated at ``t`` (s in period)."""
     a = t / Tp
@@ -63,7 +63,8 @@ def _rhs_at(t, x, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, out,
 
 def integrate_reference(rig_params: RigParams, duties_sequence, x0, *, fing=None, push=None,
                         link_force=None, t0_s: float = 0.0, method: str = "DOP853",
-                        rtol: float = 1e-10, atol=None, full_output: bool = False):
+                        rtol: float = 1e-10, atol=None, first_step_s: float = 1e-6,
+                        max_step_s: float = 1e-3, full_output: bool = False):
     """Integrate the rig over ``len(duties_sequence)`` PWM periods at tight tolerance.
 
     Parameters
@@ -86,6 +87,8 @@ def integrate_reference(rig_params: RigParams, duties_sequence, x0, *, fing=None
         ``solve_ivp`` method.
     rtol, atol
         Tolerances; ``atol`` defaults to :func:`default_atol` ``(rtol)``.
+    first_step_s, max_step_s : float
+        First step of each segment and largest step (s) passed to ``solve_ivp``.
     full_output : bool
         Also return a dict with ``nfev``, ``segments`` and ``wall_s``.
 
@@ -137,8 +140,11 @@ def integrate_reference(rig_params: RigParams, duties_sequence, x0, *, fing=None
             def f(t, y, valve=valve):
                 return _rhs_at(t, y, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, out, ws).copy()
 
-            sol = solve_ivp(f, (float(seg_t[s]), float(seg_t[s + 1])), x, method=method, rtol=rtol,
-                            atol=atol, dense_output=False, t_eval=None)
+            ta, tb = float(seg_t[s]), float(seg_t[s + 1])
+            # a small first step: solve_ivp's own guess can be a whole long segment, whose trial
+            # stages leave the physical domain (negative air mass) before being rejected
+            sol = solve_ivp(f, (ta, tb), x, method=method, rtol=rtol, atol=atol,
+                            first_step=min(first_step_s, tb - ta), max_step=max_step_s)
             if not sol.success:  # pragma: no cover - a tight tolerance failure is a bug
                 raise RuntimeError(f"reference integration failed in period {k}: {sol.message}")
             x = sol.y[:, -1].copy()

@@ -15,8 +15,11 @@ _LABEL = {"x": ("x", "mm", 1e3), "y": ("y", "mm", 1e3), "z": ("z", "mm", 1e3),
           "yaw": ("yaw ψ", "deg", 180 / np.pi)}
 
 
-def plot_fig8(segs: dict, p, out_dir: Path, run: dict) -> list[Path]:
-    """Write ``fig8a_translation.png`` and ``fig8b_rotation.png``; return their paths."""
+def plot_fig8(segs: dict, p, out_dir: Path, run: dict, others=(), prefix: str = "") -> list[Path]:
+    """Write ``fig8a_translation.png`` and ``fig8b_rotation.png``; return their paths.
+
+    ``others``: ``[(label, segs), ...]`` of further runs to overlay (``pncli compare``).
+    """
     out = []
     for tag, names, title in (("fig8a_translation", ("x", "y", "z"), "Fig. 8(a) horizontal (translational) direction"),
                               ("fig8b_rotation", ("roll", "pitch", "yaw"), "Fig. 8(b) rotational direction")):
@@ -28,7 +31,12 @@ def plot_fig8(segs: dict, p, out_dir: Path, run: dict) -> list[Path]:
             sg = segs[n]
             i = sg["i"]
             lab, unit, sc = _LABEL[n]
-            ax.plot(sg["t"], sg["h"][:, i] * sc, "-", lw=1.4, label="measured (pncli)")
+            ax.plot(sg["t"], sg["h"][:, i] * sc, "-", lw=1.4,
+                    label=f"measured ({run.get('backend', 'pncli')})" if others else "measured (pncli)")
+            for lab_o, segs_o in others:
+                if n in segs_o:
+                    so = segs_o[n]
+                    ax.plot(so["t"], so["h"][:, i] * sc, "--", lw=1.2, label=f"measured ({lab_o})")
             ax.plot(sg["t"][::4], sg["hm"][::4, i] * sc, "k.", ms=3.5, label="model, Eq. 1")
             zeta = p.zeta[i]
             ax.set_ylabel(f"{lab} [{unit}]")
@@ -37,5 +45,5 @@ def plot_fig8(segs: dict, p, out_dir: Path, run: dict) -> list[Path]:
         axs[0, 0].legend(loc="lower right", fontsize=8)
         axs[-1, 0].set_xlabel("time after the step [s]")
         fig.suptitle(f"{title} — backend {run.get('backend', '?')}, seed {run.get('seed', '?')}", fontsize=9)
-        out.append(Path(save(fig, Path(out_dir) / f"{tag}.png")))
+        out.append(Path(save(fig, Path(out_dir) / f"{prefix}{tag}.png")))
     return out

@@ -1,0 +1,213 @@
+"""``pncli run compliance-display``: Fig. 10, the compliance display (paper §4.3).
+
+The platform lifts to home and holds ``H_r = 0`` under the compliance control of Eq. 11
+(Fig. 6).  After a tare of the static load, a finger presses the shell at (α, β) along the
+inward normal, through the evaluation force sensor and a fingertip pad, with a person's
+push profile (rise, hold, release).  The device estimates the contact force and point from
+its servo alone (Eq. 3, 5, 7, 8) and sets K from the estimated β (Eq. 13-16).
+
+Before the first contact estimate (|f| below 2 N) no contact point is known; K is then the
+one a finger on top of the shell would get (β = 90°: K_x = K_y, K_z = 4 K_x), so the law is
+continuous when the estimate appears.  After release, K keeps the last estimate's β.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pncli.compliance.contact import ContactEstimator
+from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, compliance_matrix, unit_vector
+from pncli.config.schema import param
+from pncli.errors import PncliError, RunAborted
+from pncli.experiments.base import Check, Experiment
+from pncli.experiments.phases import lift_reference
+from pncli.plant.rig import FingerContact
+
+__all__ = ["ComplianceDisplay", "push_profile"]
+
+
+@dataclass(frozen=True)
+class ComplianceParams:
+    kd_N_per_mm: float = param(5.0, unit="N/mm", help="desired stiffness K_d")
+    alpha_deg: float = param(-120.0, unit="deg", min=-180.0, max=360.0)
+    beta_deg: float = param(60.0, unit="deg", help="elevation of the contact point, 0 < beta <= 90")
+    peak_N: float = param(10.0, unit="N", positive=True, help="peak of the push")
+    rise_s: float = param(1.0, unit="s", positive=True)
+    hold_s: float = param(2.0, unit="s", positive=True)
+    release_s: float = param(1.0, unit="s", positive=True)
+    lift_s: float = param(1.5, unit="s", positive=True)
+    settle_s: float = param(1.5, unit="s", positive=True)
+    tare_s: float = param(0.5, unit="s", positive=True)
+    after_s: float = param(1.0, unit="s", positive=True)
+    threshold_N: float = param(2.0, unit="N", positive=True)
+    stiffness_rule: str = param("displacement-norm", choices=STIFFNESS_RULES)
+    stop_margin_m: float = param(0.3e-3, unit="m", positive=True,
+                                 help="abort when a rod comes this close to an end stop while pushed")
+
+
+def push_profile(p, t0: float):
+    """A person's push: cosine rise to ``peak_N``, hold, cosine release (N against time)."""
+
+    def f(t: float) -> float:
+        u = t - t0
+        if u <= 0:
+            return 0.0
+        if u < p.rise_s:
+            return p.peak_N * 0.5 * (1 - math.cos(math.pi * u / p.rise_s))
+        u -= p.rise_s
+        if u < p.hold_s:
+            return p.peak_N
+        u -= p.hold_s
+        if u < p.release_s:
+            return p.peak_N * 0.5 * (1 + math.cos(math.pi * u / p.release_s))
+        return 0.0
+
+    return f
+
+
+class ComplianceDisplay(Experiment):
+    name = "compliance-display"
+    title = "Fig. 10: compliance display"
+    Params = ComplianceParams
+
+    def validate(self, ctx) -> None:
+        p = self.p
+        if not (0.0 < p.beta_deg <= 90.0):
+            raise PncliError(f"beta = {p.beta_deg:g} deg is off the shell: allowed 0 < beta <= 90 deg (upper hemisphere)")
+        if not (p.kd_N_per_mm > 0 and math.isfinite(p.kd_N_per_mm)):
+            raise PncliError(f"K_d = {p.kd_N_per_mm:g} N/mm: a finite stiffness > 0 is required")
+        if p.kd_N_per_mm > 100:
+            raise PncliError(f"K_d = {p.kd_N_per_mm:g} N/mm: allowed up to 100 N/mm (give it in N/mm, not N/m)")
+
+    @property
+    def t_push(self) -> float:
+        return self.p.lift_s + self.p.settle_s
+
+    def total_ticks(self) -> int:
+        p = self.p
+        return int(round((self.t_push + p.rise_s + p.hold_s + p.release_s + p.after_s) / 0.01))
+
+    def _K(self, beta_rad: float) -> np.ndarray:
+        return axis_stiffness(self.p.kd_N_per_mm * 1e3, beta_rad, self.p.stiffness_rule)
+
+    def execute(self, ctx) -> None:
+        p = self.p
+        s = ctx.session
+        first = s.first()
+        lift = lift_reference(ctx.geometry.forward(first.rod_m).h, p.lift_s)
+        cal = ctx.calibration or {}
+        from pncli.compliance.provisional_eq3 import Eq3Estimator
+        cp = ctx.cp
+        K_i = cal.get("K_i", cp.b_n_N_s_per_m / (cp.T_q_s + cp.T_p_s))
+        T_2 = cal.get("T_2", cp.T_q_s)
+        T_1 = cal.get("T_1", cp.T_q_s * cp.T_p_s / (cp.T_q_s + cp.T_p_s))
+        est = ContactEstimator(ctx.geometry, Eq3Estimator(K_i, T_2, T_1, cp.period_s), p.threshold_N)
+        s.estimator = est
+        alpha, beta = math.radians(p.alpha_deg), math.radians(p.beta_deg)
+        shell_r = ctx.rig.platform.shell_radius_m
+        ctl = s.ctl
+        stroke = ctx.geometry.stroke_m
+
+        def ref(t):
+            return lift(t) if t < p.lift_s else np.zeros(6)
+
+        def fm():
+            e = est.last
+            return None if e is None or t_now[0] < self.t_push else e.f_m
+
+        t_now = [0.0]
+        stop_ticks = [0]
+
+        def on_tick(session, sample, out):
+            t_now[0] = session.t_s
+            if est.last is not None and est.last.valid:
+                ctl.set_compliance(compliance_matrix(self._K(est.last.beta_rad)))
+                u = unit_vector(est.last.alpha_rad, est.last.beta_rad)
+                session.rec.log_contact(session.t_s, shell_r * u + [0, 0, 0], -est.last.force_norm_N * u)
+            near = (sample.rod_m < p.stop_margin_m) | (sample.rod_m > stroke - p.stop_margin_m)
+            pushing = session.t_s > self.t_push and sample.force_N > 0.5
+            stop_ticks[0] = stop_ticks[0] + 1 if (pushing and near.any()) else 0
+            if stop_ticks[0] >= 10:
+                links = "".join("abcdef"[i] for i in np.flatnonzero(near))
+                raise RunAborted(f"the push exceeds the rig's stroke: link(s) {links} at an end stop "
+                                 f"for 0.1 s at t = {session.t_s:.2f} s ({sample.force_N:.1f} N on the sensor)")
+
+        s.on_tick = on_tick
+        s.f_m_source = fm
+        n_settle = int(round((p.lift_s + p.settle_s - p.tare_s) / cp.period_s))
+        s.rec.event(0.0, "lift to home")
+        s.run(n_settle, ref)
+        est.start_tare()
+        s.rec.event(s.t_s, "tare of the static load")
+        s.run(int(round(p.tare_s / cp.period_s)), ref)
+        est.end_tare()
+        ctl.set_compliance(compliance_matrix(self._K(math.pi / 2)))
+        ctx.backend_plant_finger = None
+        plant = getattr(ctx.backend, "plant", None)
+        if plant is not None:   # on the simulator the finger is part of the plant; on a rig it is a person
+            plant.set_finger(FingerContact(alpha, beta, push_profile(p, self.t_push + (first.t_s or 0.0))))
+        s.rec.event(s.t_s, f"push at alpha = {p.alpha_deg:g} deg, beta = {p.beta_deg:g} deg")
+        rest = self.total_ticks() - s.ticks
+        s.run(rest, ref)
+
+    # -- analysis ---------------------------------------------------------------------
+    def _data(self, reader):
+        e = reader.table("/estimate")
+        t = e["t_s"].to_numpy()
+        return {
+            "t": t,
+            "alpha": e["alpha_rad"].to_numpy(),
+            "beta": e["beta_rad"].to_numpy(),
+            "norm": e["force_norm_N"].to_numpy(),
+            "valid": e["valid"].to_numpy().astype(bool),
+            "sensor": np.interp(t, reader.array("/sensors", "t_s")[:, 0], reader.array("/sensors", "force_N")[:, 0]),
+            "disp": np.linalg.norm(reader.array("/controller", "h")[:, :3] - reader.array("/controller", "h_ref")[:, :3],
+                                   axis=1)[-len(t):],
+        }
+
+    def analyse(self, reader):
+        p = self.p
+        d = self._data(reader)
+        a0, b0 = math.radians(p.alpha_deg), math.radians(p.beta_deg)
+        v = d["valid"]
+        wrap = lambda x: (x + np.pi) % (2 * np.pi) - np.pi
+        a_err = float(np.degrees(np.sqrt(np.mean(wrap(d["alpha"][v] - a0) ** 2)))) if v.any() else float("nan")
+        b_err = float(np.degrees(np.sqrt(np.mean((d["beta"][v] - b0) ** 2)))) if v.any() else float("nan")
+        contact = d["sensor"] > 0.2
+        peak = float(d["sensor"].max())
+        f_err = float(np.sqrt(np.mean((d["norm"][contact] - d["sensor"][contact]) ** 2)) / peak * 100)
+        t_load = (d["t"] >= self.t_push) & (d["t"] <= self.t_push + p.rise_s)
+        load = t_load & (d["sensor"] > 0.2 * peak) & (d["sensor"] < 0.9 * peak)
+        x, y = d["disp"][load], d["sensor"][load]
+        # secant stiffness: least squares F = k |H_r - H| through the origin (a line with an
+        # intercept can hide a lagging or leading displacement behind a good slope)
+        slope = float(x @ y / (x @ x)) if load.sum() > 3 else float("nan")
+        slope_affine = float(np.polyfit(x, y, 1)[0]) if load.sum() > 3 else float("nan")
+        hold = (d["t"] >= self.t_push + p.rise_s + 0.5 * p.hold_s) & (d["t"] <= self.t_push + p.rise_s + p.hold_s)
+        k_hold = float(np.mean(d["sensor"][hold]) / np.mean(d["disp"][hold])) if hold.any() else float("nan")
+        kd = p.kd_N_per_mm * 1e3
+        k_err = abs(slope - kd) / kd * 100
+        metrics = {"kd": p.kd_N_per_mm, "alpha_err_deg": a_err, "beta_err_deg": b_err,
+                   "force_rms_err_pct": f_err, "stiffness_err_pct": k_err,
+                   "displayed_stiffness_N_per_mm": slope / 1e3,
+                   "loading_slope_affine_N_per_mm": slope_affine / 1e3,
+                   "hold_stiffness_N_per_mm": k_hold / 1e3, "peak_sensor_force_N": peak,
+                   "valid_fraction_of_contact": float(v[contact].mean()) if contact.any() else 0.0,
+                   "stiffness_rule": p.stiffness_rule}
+        c = self.file.checks
+        checks = []
+        if p.kd_N_per_mm >= c.get("checked_from_kd_N_per_mm", 0.0):
+            checks = [Check("alpha_err_deg", a_err, c.get("alpha_err_deg", 5.0)),
+                      Check("beta_err_deg", b_err, c.get("beta_err_deg", 5.0)),
+                      Check("force_rms_err_pct", f_err, c.get("force_rms_err_pct", 10.0)),
+                      Check("stiffness_err_pct", k_err, c.get("stiffness_err_pct", 15.0))]
+        return metrics, checks
+
+    def figures(self, reader, out_dir: Path, others=()):
+        from pncli.plotting.compliance import plot_fig10
+        return plot_fig10(self._data(reader), self.p, self.t_push, Path(out_dir), reader.metadata.get("run", {}))

@@ -1,0 +1,67 @@
+"""A run killed or interrupted mid-way still leaves a record that says why."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pncli.recorder import open_record, recover
+
+CHILD = """
+import sys
+from pncli.cli import main
+main(["run", "step-response", "--out", sys.argv[1], "--json"])
+"""
+
+
+def start_run(out: Path):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-c", CHILD, str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=env)
+
+
+def wait_for_messages(path: Path, proc, min_bytes=300_000, timeout=60):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if path.exists() and path.stat().st_size > min_bytes:
+            return
+        if proc.poll() is not None:
+            raise AssertionError(f"run ended early: {proc.stderr.read().decode()[-500:]}")
+        time.sleep(0.05)
+    raise AssertionError("record did not grow")
+
+
+def test_sigint_gives_a_finalised_record_marked_interrupted(tmp_path):
+    out = tmp_path / "run"
+    p = start_run(out)
+    wait_for_messages(out / "record.mcap", p)
+    p.send_signal(signal.SIGINT)
+    p.wait(timeout=60)
+    assert p.returncode == 130
+    rd = open_record(out / "record.mcap")
+    assert not rd.truncated and rd.status == "interrupted"
+    assert "Ctrl-C" in rd.summary["reason"]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["checks"] == []
+    assert rd.message_count("/sensors") > 100
+
+
+def test_sigkill_leaves_complete_chunks_that_recover_makes_whole(tmp_path):
+    out = tmp_path / "run"
+    p = start_run(out)
+    wait_for_messages(out / "record.mcap", p)
+    p.send_signal(signal.SIGKILL)
+    p.wait(timeout=30)
+    rd = open_record(out / "record.mcap")
+    assert rd.truncated and rd.status == "truncated"
+    n = rd.message_count("/sensors")
+    assert n > 100
+    fixed = recover(out / "record.mcap")
+    rd2 = open_record(fixed)
+    assert not rd2.truncated and rd2.status == "interrupted"
+    assert rd2.message_count("/sensors") == n
+    seq = rd2.array("/sensors", "seq")[:, 0]
+    assert (seq == seq[0] + range(len(seq))).all()  # every message of the complete chunks, in order
