@@ -14,7 +14,10 @@ COMMAND read, missing and late commands, tick lateness of the emulator's own clo
 
 Usage::
 
-    python benchmarks/serial_latency.py [--seconds 60] [--json] [--tcp] [--seed N]
+    python benchmarks/serial_latency.py [--seconds 60] [--json] [--tcp] [--seed N] [--rt-priority N]
+
+``--rt-priority N`` runs both processes at ``SCHED_FIFO`` priority N (what a deployed
+control loop should do); without it they compete with everything else on the machine.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ import numpy as np  # noqa: E402
 
 from pncli.backends.base import LinkLost  # noqa: E402
 from pncli.backends.serial import SerialBackend  # noqa: E402
+from pncli.backends.serial.rt import request_realtime  # noqa: E402
 
 __all__ = ["run", "main"]
 
@@ -49,12 +53,14 @@ def _pattern(k: int) -> np.ndarray:
     return 0.5 + 0.3 * np.sin(2 * math.pi * 0.5 * k * 0.01 + np.arange(6) * math.pi / 3)
 
 
-def run(seconds: float, seed: int = 0, tcp: bool = False) -> dict:
+def run(seconds: float, seed: int = 0, tcp: bool = False, rt_priority: int = 0) -> dict:
     """Start the emulator, run the host loop for ``seconds``, return the statistics."""
     with tempfile.TemporaryDirectory() as tmp:
         stats_path = Path(tmp) / "device.json"
         cmd = [sys.executable, "-m", "pncli.emulator", "--mode", "realtime", "--seed", str(seed),
-               "--stats", str(stats_path)] + (["--tcp", "127.0.0.1:0"] if tcp else ["--pty"])
+               "--stats", str(stats_path), "--rt-priority", str(rt_priority)] + (
+                   ["--tcp", "127.0.0.1:0"] if tcp else ["--pty"])
+        sched = request_realtime(rt_priority)
         emu = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         link_lost: list[str] = []
         try:
@@ -86,7 +92,8 @@ def run(seconds: float, seed: int = 0, tcp: bool = False) -> dict:
     ok = (host["deadline_misses"] == 0 and host["late_commands"] == 0 and host["latency_p99_ms"] is not None
           and host["latency_p99_ms"] < TARGET_P99_MS and not link_lost)
     return {
-        "seconds": seconds, "transport": "tcp" if tcp else "pty", "cycles": n,
+        "seconds": seconds, "transport": "tcp" if tcp else "pty", "cycles": n, "scheduling": sched,
+        "load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count(),
         "latency_median_ms": host["latency_median_ms"], "latency_p99_ms": host["latency_p99_ms"],
         "latency_max_ms": host["latency_max_ms"], "deadline_misses": host["deadline_misses"],
         "late_commands": host["late_commands"], "frames_lost": host["frames_lost"],
@@ -106,13 +113,16 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tcp", action="store_true", help="use the TCP transport instead of a pty")
     ap.add_argument("--json", action="store_true", help="print the result as JSON")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="SCHED_FIFO priority of host and emulator (Linux, needs CAP_SYS_NICE; 0 = normal)")
     a = ap.parse_args(argv)
-    r = run(a.seconds, a.seed, a.tcp)
+    r = run(a.seconds, a.seed, a.tcp, a.rt_priority)
     if a.json:
         print(json.dumps(r, indent=2))
     else:
         d = r["device"]
-        print(f"{r['cycles']} cycles in {r['seconds']:.0f} s over {r['transport']}")
+        print(f"{r['cycles']} cycles in {r['seconds']:.0f} s over {r['transport']} (scheduling {r['scheduling']}, "
+              f"load {r['load_average_1min']:.2f} on {r['cpus']} CPUs)")
         print(f"latency ms: median {r['latency_median_ms']:.3f}  p99 {r['latency_p99_ms']:.3f}  "
               f"max {r['latency_max_ms']:.3f}")
         print(f"deadline misses {r['deadline_misses']}  late commands {r['late_commands']}  "

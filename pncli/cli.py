@@ -198,6 +198,13 @@ def run_compliance_display(kd, alpha, beta, as_json, **kw):
     _report(_run("compliance-display", as_json, overrides, **kw), as_json)
 
 
+@run.command("compliance-frequency")
+@_common_run_options
+def run_compliance_frequency(as_json, **kw):
+    """Fig. 7: |R| of Eq. 12.b normalised by its static gain, model beside measurement."""
+    _report(_run("compliance-frequency", as_json, **kw), as_json)
+
+
 @run.command("open-loop")
 @_common_run_options
 def run_open_loop(as_json, **kw):

@@ -34,13 +34,17 @@ def wait_for_messages(path: Path, proc, min_bytes=300_000, timeout=60):
     raise AssertionError("record did not grow")
 
 
-def test_sigint_gives_a_finalised_record_marked_interrupted(tmp_path):
-    out = tmp_path / "run"
+def signal_mid_run(out: Path, sig) -> int:
+    """Start a step-response run, wait until its record holds data, send ``sig``; exit code."""
     p = start_run(out)
     wait_for_messages(out / "record.mcap", p)
-    p.send_signal(signal.SIGINT)
-    p.wait(timeout=60)
-    assert p.returncode == 130
+    p.send_signal(sig)
+    return p.wait(timeout=60)
+
+
+def test_sigint_gives_a_finalised_record_marked_interrupted(tmp_path):
+    out = tmp_path / "run"
+    assert signal_mid_run(out, signal.SIGINT) == 130
     rd = open_record(out / "record.mcap")
     assert not rd.truncated and rd.status == "interrupted"
     assert "Ctrl-C" in rd.summary["reason"]
@@ -51,10 +55,7 @@ def test_sigint_gives_a_finalised_record_marked_interrupted(tmp_path):
 
 def test_sigkill_leaves_complete_chunks_that_recover_makes_whole(tmp_path):
     out = tmp_path / "run"
-    p = start_run(out)
-    wait_for_messages(out / "record.mcap", p)
-    p.send_signal(signal.SIGKILL)
-    p.wait(timeout=30)
+    assert signal_mid_run(out, signal.SIGKILL) == -signal.SIGKILL
     rd = open_record(out / "record.mcap")
     assert rd.truncated and rd.status == "truncated"
     n = rd.message_count("/sensors")

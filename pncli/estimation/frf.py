@@ -30,14 +30,14 @@ __all__ = ["Multisine", "design_multisine", "FRF", "h1_periodic"]
 
 @dataclass(frozen=True)
 class Multisine:
-    """A periodic sum of cosines with Schroeder phases (low crest factor).
+    """A periodic sum of equal-amplitude cosines with low-crest-factor phases.
 
     Attributes
     ----------
     freqs_hz : ndarray
         Excited frequencies, each an integer multiple of ``1 / period_s``.
     phases_rad : ndarray
-        Schroeder phases ``-pi k (k + 1) / K``.
+        Phases (see :func:`_low_crest_phases`).
     amplitude_N : float
         Amplitude of each cosine (equal amplitudes).
     period_s : float
@@ -95,9 +95,34 @@ def design_multisine(fmin_hz: float, fmax_hz: float, n_lines: int, period_s: flo
     k = np.unique(np.round(np.geomspace(fmin_hz, fmax_hz, max(int(n_lines), 2)) / df).astype(int))
     k = k[k >= 1]
     K = len(k)
-    phases = -np.pi * np.arange(K) * (np.arange(K) + 1) / K
+    phases = _low_crest_phases(k)
     amp = rms_N / np.sqrt(K / 2.0)
     return Multisine(freqs_hz=k * df, phases_rad=phases, amplitude_N=float(amp), period_s=float(period_s))
+
+
+def _low_crest_phases(k: np.ndarray, n_iter: int = 200) -> np.ndarray:
+    """Phases of equal-amplitude lines ``k`` (DFT bins) with a low crest factor.
+
+    Schroeder's phases ``-pi j (j + 1) / K`` (a good start for a flat, linearly spaced
+    spectrum), then the clip-and-restore iteration of Van der Ouderaa et al. (1988):
+    clip the time signal at 0.9 of its peak, take the phases of the clipped signal's
+    lines, restore the amplitudes; the phases with the lowest peak are kept.
+    Deterministic (no random start).
+    """
+    K = len(k)
+    n = max(8 * int(k.max()) + 1, 256)
+    ph = -np.pi * np.arange(K) * (np.arange(K) + 1) / K
+    best, best_cf = ph.copy(), np.inf
+    for _ in range(n_iter):
+        X = np.zeros(n // 2 + 1, complex)
+        X[k] = np.exp(1j * ph)
+        x = np.fft.irfft(X, n)
+        peak = np.max(np.abs(x))
+        cf = peak / np.sqrt(np.mean(x * x))
+        if cf < best_cf:
+            best, best_cf = ph.copy(), cf
+        ph = np.angle(np.fft.rfft(np.clip(x, -0.9 * peak, 0.9 * peak))[k])
+    return best
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,10 @@ __all__ = ["ComplianceDisplay", "push_profile"]
 
 @dataclass(frozen=True)
 class ComplianceParams:
+    wn_rad_per_s: tuple[float, ...] = param((8.0,) * 6, unit="rad/s", positive=True,
+                                            help="reference model of the position servo (Eq. 1)")
+    zeta: tuple[float, ...] = param((1.0,) * 6, unit="1", positive=True,
+                                    help="equal on x, y, z: Eq. 13's argument needs the same C1 on the three axes")
     kd_N_per_mm: float = param(5.0, unit="N/mm", help="desired stiffness K_d")
     alpha_deg: float = param(-120.0, unit="deg", min=-180.0, max=360.0)
     beta_deg: float = param(60.0, unit="deg", help="elevation of the contact point, 0 < beta <= 90")
@@ -77,6 +81,10 @@ class ComplianceDisplay(Experiment):
 
     def validate(self, ctx) -> None:
         p = self.p
+        import dataclasses
+        if len(p.wn_rad_per_s) != 6 or len(p.zeta) != 6:
+            raise PncliError(f"{self.file.path}: 'parameters.wn_rad_per_s' and 'parameters.zeta' need 6 entries")
+        ctx.cp = dataclasses.replace(ctx.cp, wn_rad_per_s=tuple(p.wn_rad_per_s), zeta=tuple(p.zeta))
         if not (0.0 < p.beta_deg <= 90.0):
             raise PncliError(f"beta = {p.beta_deg:g} deg is off the shell: allowed 0 < beta <= 90 deg (upper hemisphere)")
         if not (p.kd_N_per_mm > 0 and math.isfinite(p.kd_N_per_mm)):

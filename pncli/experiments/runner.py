@@ -151,7 +151,8 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
                      "platform_joints_m": geometry.plat.tolist(),
                      "centre_height_m": geometry.centre_height_m,
                      "shell_radius_m": rig.platform.shell_radius_m,
-                     "L0_m": geometry.L0.tolist(), "stroke_m": geometry.stroke_m},
+                     "L0_m": geometry.L0.tolist(), "stroke_m": geometry.stroke_m,
+                     "jtj_diag": np.diag(geometry.jtj()).tolist()},
         "backend": backend.describe(),
     }
     if ctx.calibration is not None:

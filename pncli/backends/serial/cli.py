@@ -19,6 +19,7 @@ from pncli.backends.base import LinkLost
 from pncli.backends.serial.calibrate import collect_rest_counts, offsets_from_rest
 from pncli.backends.serial.calibration import save_calibration
 from pncli.backends.serial.host import open_serial_backend
+from pncli.backends.serial.rt import request_realtime
 from pncli.errors import PncliError
 
 __all__ = ["emulate", "calibrate_sensors", "open_serial_backend"]
@@ -46,7 +47,9 @@ def _err(line: str) -> None:
               help="Also write every injected fault to this file (JSON lines).")
 @click.option("--stats", "stats_path", type=click.Path(dir_okay=False), default=None,
               help="Write device-side statistics (JSON) here on exit.")
-def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log, stats_path):
+@click.option("--rt-priority", type=click.IntRange(0, 99), default=0, show_default=True,
+              help="Run the real-time clock at SCHED_FIFO priority N (Linux, needs CAP_SYS_NICE; 0 = off).")
+def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log, stats_path, rt_priority):
     """Emulate the rig firmware on a pty or a TCP port until Ctrl-C.
 
     Line 1 of stdout is the port to give the host (a /dev/pts path or a socket://
@@ -91,8 +94,9 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
     emu = Emulator(device, transport, mode=mode, faults=injector, log=_err)
     click.echo(transport.url)
     sys.stdout.flush()
-    _err(f"emulating rig '{rig.name}' (seed {seed}, {mode}, period {device.period_us} us) on {transport.url}; "
-         "Ctrl-C to stop")
+    sched = request_realtime(rt_priority)
+    _err(f"emulating rig '{rig.name}' (seed {seed}, {mode}, period {device.period_us} us, scheduling {sched}) "
+         f"on {transport.url}; Ctrl-C to stop")
     old_term = None
     if threading.current_thread() is threading.main_thread():
         old_term = signal.signal(signal.SIGTERM, lambda *_: emu.stop())
