@@ -41,6 +41,7 @@ import numpy as np  # noqa: E402
 
 from pncli.backends.base import LinkLost  # noqa: E402
 from pncli.backends.serial import SerialBackend  # noqa: E402
+from pncli.backends.serial.messages import DeviceState, FaultFlag  # noqa: E402
 from pncli.backends.serial.rt import request_realtime  # noqa: E402
 
 __all__ = ["run", "main"]
@@ -74,12 +75,15 @@ def run(seconds: float, seed: int = 0, tcp: bool = False, rt_priority: int = 0) 
             while time.perf_counter() < t_end:
                 try:
                     obs = backend.get_observation()
+                    if obs.faults & FaultFlag.WATCHDOG and backend.device_state == DeviceState.SAFE:
+                        backend.rearm()      # the device went SAFE: re-arm and go on
                     backend.send_action(_pattern(obs.seq))
                     n += 1
                 except LinkLost as e:
                     link_lost.append(str(e))
                     backend.reconnect()
             host = backend.timing()
+            trips = host["faults_reported"]
             backend.disconnect()
         finally:
             if emu.poll() is None:
@@ -90,7 +94,7 @@ def run(seconds: float, seed: int = 0, tcp: bool = False, rt_priority: int = 0) 
                 emu.kill()
         device = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     ok = (host["deadline_misses"] == 0 and host["late_commands"] == 0 and host["latency_p99_ms"] is not None
-          and host["latency_p99_ms"] < TARGET_P99_MS and not link_lost)
+          and host["latency_p99_ms"] < TARGET_P99_MS and not link_lost and trips == 0)
     return {
         "seconds": seconds, "transport": "tcp" if tcp else "pty", "cycles": n, "scheduling": sched,
         "load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count(),
@@ -99,6 +103,7 @@ def run(seconds: float, seed: int = 0, tcp: bool = False, rt_priority: int = 0) 
         "late_commands": host["late_commands"], "frames_lost": host["frames_lost"],
         "frames_corrupt": host["frames_corrupt"], "samples_stale": host["samples_stale"],
         "sample_interval_max_ms": host["sample_interval_max_ms"], "link_lost": link_lost,
+        "watchdog_trips": trips,
         "device": {k: device.get(k) for k in (
             "ticks", "round_trip_median_ms", "round_trip_p99_ms", "round_trip_max_ms", "commands_missing",
             "commands_late", "late_ticks", "overrun_ticks", "tick_lateness_median_ms", "tick_lateness_p99_ms",
@@ -126,7 +131,8 @@ def main(argv=None) -> int:
         print(f"latency ms: median {r['latency_median_ms']:.3f}  p99 {r['latency_p99_ms']:.3f}  "
               f"max {r['latency_max_ms']:.3f}")
         print(f"deadline misses {r['deadline_misses']}  late commands {r['late_commands']}  "
-              f"frames lost {r['frames_lost']}  corrupt {r['frames_corrupt']}  stale {r['samples_stale']}")
+              f"frames lost {r['frames_lost']}  corrupt {r['frames_corrupt']}  stale {r['samples_stale']}  "
+              f"watchdog trips {r['watchdog_trips']}")
         print(f"device: round trip ms median {d['round_trip_median_ms']:.3f} p99 {d['round_trip_p99_ms']:.3f} "
               f"max {d['round_trip_max_ms']:.3f}; missing commands {d['commands_missing']}; "
               f"late ticks {d['late_ticks']}")

@@ -229,6 +229,65 @@ def run_all(as_json, **kw):
         sys.exit(1)
 
 
+# -- sweep -----------------------------------------------------------------------------
+@cli.command()
+@click.argument("experiment")
+@click.option("--grid", "grids", multiple=True, metavar="NAME=VALUES",
+              help="A parameter of the experiment file and its values: a list 1,2,5 or a range 1:8:0.5 "
+                   "(stop included). Repeat for a map.")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+              help="An existing Dask scheduler (default: a local cluster, one worker per core).")
+@click.option("--workers", type=int, default=None, help="Workers of the local cluster (default: cores).")
+@click.option("--out", type=click.Path(), default=None, help="Sweep folder (default: logs/<time>-sweep-<experiment>); "
+              "an interrupted sweep started again with the same --out skips the points already done.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--config", type=click.Path(), default=None, help="Experiment file.")
+@click.option("--json", "as_json", is_flag=True, help="Print the table as JSON records.")
+def sweep(experiment, grids, scheduler, workers, out, seed, config, as_json):
+    """Run EXPERIMENT over a grid of parameters, each point with its own record.
+
+    \b
+    Example: pncli sweep compliance-display --grid kd=1:8:1
+    Results: sweep.parquet (one row per point: parameters, metrics, checks, record) and
+    sweep.png (a line per metric for one parameter, a map for two).
+    """
+    import datetime as _dt
+    from pncli.experiments.registry import get_experiment
+    from pncli.sweep import Grid, parse_grid_arg, resolve_name, run_sweep
+    from pncli.sweep.grid import load_plan
+    if experiment.endswith(".toml"):
+        experiment, plan_grids = load_plan(experiment)
+        grids = tuple(plan_grids) + tuple(grids)
+    if not grids:
+        raise PncliError("no --grid given (NAME=VALUES, e.g. --grid kd=1:8:1)")
+    cls = get_experiment(experiment)
+    axes = {}
+    for g in grids:
+        name, values = parse_grid_arg(g)
+        axes[resolve_name(name, cls.Params)] = values
+    grid = Grid(axes)
+    if out is None:
+        out = Path("logs") / f"{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}-sweep-{experiment}"
+    n = len(grid.points())
+    bar = None if as_json else _Progress(n, f"{'sweep ' + experiment:>18s}")
+    try:
+        res = run_sweep(experiment, grid, Path(out), scheduler=scheduler, workers=workers, seed=seed,
+                        config=config, progress=bar.update if bar else None)
+    finally:
+        if bar:
+            bar.close()
+    if as_json:
+        click.echo(res.table.to_json(orient="records", indent=1))
+    else:
+        click.echo(f"sweep: {res.ran} points run, {res.skipped} skipped (done before); "
+                   f"{int((res.table['status'] == 'completed').sum())} completed")
+        click.echo(f"table: {res.parquet}")
+        if res.figure:
+            click.echo(f"figure: {res.figure}")
+    if (res.table["status"] != "completed").all():
+        sys.exit(2)
+
+
 # -- plot, compare ---------------------------------------------------------------------
 def _experiment_of_record(log):
     """The record at ``log`` and its experiment object rebuilt from the record alone."""

@@ -374,3 +374,19 @@ def test_emulator_module_reports_bad_input_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "fault plan not found" in err and "\n" not in err
     assert main(["--tcp", "nonsense"]) == 2
+
+
+def test_emulate_command_with_click_runner(tmp_path):
+    from click.testing import CliRunner
+
+    from pncli.backends.serial.cli import emulate
+    plan = tmp_path / "plan.toml"
+    plan.write_text('[[events]]\ntick = 3\nkind = "close"\n')
+    stats = tmp_path / "s.json"
+    r = CliRunner().invoke(emulate, ["--mode", "realtime", "--faults", str(plan), "--stats", str(stats)])
+    assert r.exit_code == 0, r.output
+    assert r.output.splitlines()[0].startswith("/dev/pts/")
+    s = json.loads(stats.read_text())
+    assert s["stopped"] == "closed by fault plan" and s["faults_injected"] == {"close": 1}
+    r = CliRunner().invoke(emulate, ["--pty", "--tcp", "127.0.0.1:0"])
+    assert r.exit_code == 2 and "exclusive" in r.output

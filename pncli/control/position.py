@@ -57,6 +57,7 @@ class ControlOutput:
     dob_N: np.ndarray
     fk_iterations: int
     fk_residual_m: float
+    clamp_factor: float = 1.0
 
 
 class PositionController:
@@ -157,8 +158,10 @@ class PositionController:
             raise KinematicsError(f"forward kinematics did not converge at t = {sample.t_s:.3f} s "
                                   f"(residual {res:.3g} m after {it} iterations)")
         self.h = h
-        h_d = h_ref if f_m is None else h_ref - self.Kinv @ np.asarray(f_m, float)
-        h_d = self.clamp_to_stroke(h_d)
+        h_d_wanted = h_ref if f_m is None else h_ref - self.Kinv @ np.asarray(f_m, float)
+        h_d = self.clamp_to_stroke(h_d_wanted)
+        n_w = float(np.linalg.norm(h_d_wanted))
+        clamp = float(np.linalg.norm(h_d) / n_w) if n_w > 0 else 1.0
         h_model = self.Gr.step(h_d)
         shd = self.C1.step(h_d - h)
         J = K.hand_jacobian(h, self.geo.base, self.geo.plat)
@@ -173,4 +176,4 @@ class PositionController:
         duty = self._pressure_loop(p_cmd, sample.pressure_Pa)
         return ControlOutput(duties=duty, h=h.copy(), h_d=h_d.copy(), h_model=h_model, sl_d_m_per_s=sld,
                              sl_m_per_s=v, p_cmd_Pa=p_cmd, dob_N=dob, fk_iterations=int(it),
-                             fk_residual_m=float(res))
+                             fk_residual_m=float(res), clamp_factor=clamp)

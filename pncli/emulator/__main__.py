@@ -8,6 +8,8 @@ import click
 
 from pncli.errors import PncliError
 
+__all__ = ["main"]
+
 
 def main(argv=None) -> int:
     """Run ``emulate``; a :class:`~pncli.errors.PncliError` prints ``error: ...`` and returns 2."""

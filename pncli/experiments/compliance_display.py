@@ -76,6 +76,8 @@ def push_profile(p, t0: float):
 
 class ComplianceDisplay(Experiment):
     name = "compliance-display"
+    sweep_metrics = ("alpha_err_deg", "beta_err_deg", "force_rms_err_pct", "stiffness_err_pct",
+                     "displayed_stiffness_N_per_mm", "hold_stiffness_N_per_mm")
     title = "Fig. 10: compliance display"
     Params = ComplianceParams
 
@@ -130,6 +132,7 @@ class ComplianceDisplay(Experiment):
 
         t_now = [0.0]
         stop_ticks = [0]
+        clamp_ticks = [0]
 
         def on_tick(session, sample, out):
             t_now[0] = session.t_s
@@ -139,6 +142,11 @@ class ComplianceDisplay(Experiment):
                 session.rec.log_contact(session.t_s, shell_r * u + [0, 0, 0], -est.last.force_norm_N * u)
             near = (sample.rod_m < p.stop_margin_m) | (sample.rod_m > stroke - p.stop_margin_m)
             pushing = session.t_s > self.t_push and sample.force_N > 0.5
+            clamp_ticks[0] = clamp_ticks[0] + 1 if (pushing and out.clamp_factor < 0.999) else 0
+            if clamp_ticks[0] >= 20:
+                raise RunAborted(f"the push exceeds the rig's stroke: K_d = {p.kd_N_per_mm:g} N/mm would move the "
+                                 f"platform outside the workspace ({sample.force_N:.1f} N on the sensor at "
+                                 f"t = {session.t_s:.2f} s); valves vented")
             stop_ticks[0] = stop_ticks[0] + 1 if (pushing and near.any()) else 0
             if stop_ticks[0] >= 10:
                 links = "".join("abcdef"[i] for i in np.flatnonzero(near))

@@ -27,7 +27,7 @@ import numpy as np
 
 from pncli.config.schema import param
 from pncli.errors import PncliError
-from pncli.estimation.calibration import LINKS
+from pncli.estimation.calibration import LINKS, controller_fingerprint, geometry_fingerprint
 from pncli.estimation.frf import design_multisine, h1_periodic
 from pncli.estimation.impedance import (PAPER_K_I, PAPER_T2_S, eq4_analytic, eq4_impedance, eq17_impedance,
                                         fit_eq17)
@@ -73,6 +73,8 @@ class IdentifyParams:
     lift_s: float = param(1.5, unit="s", positive=True)
     settle_s: float = param(1.5, unit="s", positive=True)
     T1_s: float = param(0.002, unit="s", positive=True, help="fixed small pole of Eq. 17")
+    cal_fmax_hz: float = param(2.0, unit="Hz", positive=True,
+                               help="the calibration's Eq. 17 is fitted over fmin_hz..cal_fmax_hz")
 
 
 class Identify(Experiment):
@@ -120,8 +122,14 @@ class Identify(Experiment):
         if len(ms.freqs_hz) < 3:
             raise PncliError(f"only {len(ms.freqs_hz)} distinct lines between {p.fmin_hz:g} and {p.fmax_hz:g} Hz; "
                              "raise n_lines or period_s")
+        if not (p.fmin_hz < p.cal_fmax_hz <= p.fmax_hz):
+            raise PncliError(f"cal_fmax_hz {p.cal_fmax_hz:g} Hz must lie in ({p.fmin_hz:g}, {p.fmax_hz:g}] Hz")
+        if np.sum(ms.freqs_hz <= p.cal_fmax_hz + 1e-9) < 3:
+            raise PncliError(f"fewer than 3 lines up to cal_fmax_hz {p.cal_fmax_hz:g} Hz; raise it or n_lines")
         if p.n_periods < 2:
             raise PncliError("n_periods must be >= 2 (H1 and coherence average over periods)")
+        ctx.notes["fingerprints"] = {"geometry": geometry_fingerprint(ctx.geometry),
+                                     "controller": controller_fingerprint(ctx.cp)}
 
     def execute(self, ctx) -> None:
         s = ctx.session
@@ -175,12 +183,13 @@ class Identify(Experiment):
         an = eq4_analytic(cp)
         # the band where the observer imposes the nominal model, |Q| >= 0.9 (f <= 0.48/(2 pi T_q))
         f_dob = np.sqrt(1 / 0.9 ** 2 - 1) / (2 * np.pi * cp.T_q_s)
-        low = f <= f_dob
-        lowfit = fit_eq17(f[low], I_id[low], p.T1_s) if low.sum() >= 3 else None
+        cb = f <= p.cal_fmax_hz + 1e-9
+        calfit = fit_eq17(f[cb], I_id[cb], p.T1_s)
         seg = slice(k0, k0 + p.n_periods * int(round(p.period_s / dt)))
         home = float(reader.metadata["geometry"]["stroke_m"]) / 2
         return dict(f=f, I_id=I_id, coh=frf.coherence, I4=I4, fit=fit, mfit=mfit, analytic=an, cp=cp,
-                    f_dob=f_dob, lowfit=lowfit, F=F[seg], rod_excursion_m=float(np.max(np.abs(rod[seg, i] - home))),
+                    f_dob=f_dob, calfit=calfit, cal_coh_min=float(np.min(frf.coherence[cb])), F=F[seg],
+                    rod_excursion_m=float(np.max(np.abs(rod[seg, i] - home))),
                     rod_all_excursion_m=float(np.max(np.abs(rod[seg] - home))), dt=dt)
 
     def analyse(self, reader):
@@ -198,9 +207,10 @@ class Identify(Experiment):
             "coherence_min": float(np.min(r["coh"])),
             "K_i_fit_vs_model_pct": pct(fit.K_i, mfit.K_i), "T2_fit_vs_model_pct": pct(fit.T2_s, mfit.T2_s),
             "K_i_model_vs_paper_pct": pct(mfit.K_i, PAPER_K_I), "T2_model_vs_paper_pct": pct(mfit.T2_s, PAPER_T2_S),
+            "K_i_cal": r["calfit"].K_i, "T2_cal": r["calfit"].T2_s, "cal_fit_rms_db": r["calfit"].rms_db,
+            "cal_fit_rms_deg": r["calfit"].rms_deg, "cal_fmin_hz": self.p.fmin_hz, "cal_fmax_hz": self.p.cal_fmax_hz,
+            "cal_coherence_min": r["cal_coh_min"],
             "dob_band_hz": r["f_dob"],
-            "K_i_dob_band": r["lowfit"].K_i if r["lowfit"] else None,
-            "T2_dob_band": r["lowfit"].T2_s if r["lowfit"] else None,
             "force_rms_N": float(np.std(r["F"])), "force_peak_N": float(np.max(np.abs(r["F"]))),
             "rod_excursion_mm": 1e3 * r["rod_excursion_m"], "rod_excursion_all_mm": 1e3 * r["rod_all_excursion_m"],
             "lines": {"f_hz": r["f"].tolist(), "gain_id_N_s_per_m": np.abs(r["I_id"]).tolist(),

@@ -332,7 +332,8 @@ class SerialBackend(Backend):
         last = self._last_seq
         if last is not None:
             if s.seq < last:
-                self._n["reboots_detected"] += self._lost is None
+                if self._lost is None:
+                    self._n["reboots_detected"] += 1
                 self._lose(f"device rebooted (sample seq went back from {last} to {s.seq}); reconnect")
                 return
             if s.seq == last:

@@ -1,0 +1,187 @@
+"""Run every point of a sweep, each with its own record, on a Dask cluster.
+
+A local cluster by default (one single-threaded worker process per core), or an
+existing scheduler (``--scheduler tcp://HOST:PORT``).  Each point runs the experiment
+under the normal run contract in ``<sweep>/<point id>/``; a point whose folder already
+holds a completed ``summary.json`` is skipped, so an interrupted sweep started again
+resumes.  A failing point is recorded (status and reason), not fatal.  Results gather
+into a pandas table saved as Parquet, with a figure.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from pncli.errors import PncliError
+from pncli.sweep.grid import Grid
+
+__all__ = ["SweepResult", "run_sweep", "run_point"]
+
+
+def run_point(experiment: str, overrides: dict, out: str, seed: int, config: str | None) -> dict:
+    """Worker task: one experiment run (in a worker process); never raises."""
+    from pncli.experiments.registry import get_experiment
+    from pncli.experiments.runner import RunOptions, run_experiment
+    t0 = time.perf_counter()
+    try:
+        s = run_experiment(get_experiment(experiment),
+                           RunOptions(experiment, config=config, overrides=overrides, out=Path(out), seed=seed,
+                                      progress=False))
+    except BaseException as exc:  # noqa: BLE001 - a point's failure is data
+        s = {"experiment": experiment, "status": "failed", "reason": f"{type(exc).__name__}: {exc}",
+             "metrics": {}, "checks": [], "log": out}
+        Path(out).mkdir(parents=True, exist_ok=True)
+        (Path(out) / "summary.json").write_text(json.dumps(s, indent=2))
+    s["point_wall_s"] = time.perf_counter() - t0
+    return s
+
+
+def _flatten(prefix: str, obj, out: dict) -> None:
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
+    elif isinstance(obj, (int, float, str, bool)) or obj is None:
+        out[prefix] = obj
+
+
+@dataclass
+class SweepResult:
+    table: pd.DataFrame
+    parquet: Path
+    figure: Path | None
+    folder: Path
+    skipped: int
+    ran: int
+
+
+def _connect(scheduler: str | None, workers: int | None):
+    from dask.distributed import Client, LocalCluster
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="4s"), None
+        except (OSError, TimeoutError) as exc:
+            raise PncliError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    import os
+    n = workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def run_sweep(experiment: str, grid: Grid, out: Path, scheduler: str | None = None, workers: int | None = None,
+              seed: int = 0, config: str | None = None, progress=None) -> SweepResult:
+    """Run ``grid`` of ``experiment`` into ``out``; return the gathered table."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    points = grid.points()
+    todo, done = [], []
+    for pt in points:
+        d = out / Grid.point_id(pt)
+        sj = d / "summary.json"
+        if sj.is_file():
+            try:
+                s = json.loads(sj.read_text())
+                if s.get("status") in ("completed", "failed", "aborted"):
+                    done.append((pt, s))
+                    continue
+            except json.JSONDecodeError:
+                pass
+        todo.append(pt)
+    results = list(done)
+    if todo:
+        client, cluster = _connect(scheduler, workers)
+        try:
+            from dask.distributed import as_completed
+            futs = {client.submit(run_point, experiment, pt, str(out / Grid.point_id(pt)), seed, config,
+                                  pure=False, key=f"pncli-{experiment}-{Grid.point_id(pt)}-{time.time_ns()}"): pt
+                    for pt in todo}
+            for fut in as_completed(futs):
+                pt = futs[fut]
+                try:
+                    s = fut.result()
+                except Exception as exc:  # noqa: BLE001 - worker died
+                    s = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}", "metrics": {}, "checks": []}
+                results.append((pt, s))
+                if progress:
+                    progress(1)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    rows = []
+    for pt, s in results:
+        row = dict(pt)
+        row["status"] = s.get("status")
+        row["reason"] = s.get("reason", "")
+        flat = {}
+        _flatten("", s.get("metrics", {}), flat)
+        row.update({k: v for k, v in flat.items() if k not in pt})
+        checks = s.get("checks", [])
+        row["checks_passed"] = sum(bool(c.get("passed")) for c in checks)
+        row["checks_total"] = len(checks)
+        row["record"] = s.get("record", "")
+        rows.append(row)
+    names = list(grid.axes)
+    table = pd.DataFrame(rows).sort_values(names).reset_index(drop=True)
+    pq = out / "sweep.parquet"
+    table.to_parquet(pq)
+    fig = _figure(table, names, out, experiment)
+    (out / "sweep.json").write_text(json.dumps({"experiment": experiment, "grid": grid.axes,
+                                                 "points": len(points), "ran": len(todo),
+                                                 "skipped": len(done), "parquet": str(pq),
+                                                 "figure": str(fig) if fig else None}, indent=2))
+    return SweepResult(table, pq, fig, out, skipped=len(done), ran=len(todo))
+
+
+def _metric_columns(table: pd.DataFrame, names) -> list[str]:
+    skip = set(names) | {"status", "reason", "record", "checks_passed", "checks_total", "kd"}
+    cols = []
+    for c in table.columns:
+        if c in skip or c.endswith("freqs_hz"):
+            continue
+        if pd.api.types.is_numeric_dtype(table[c]) and table[c].notna().any():
+            cols.append(c)
+    return cols
+
+
+def _figure(table: pd.DataFrame, names, out: Path, experiment: str):
+    from pncli.experiments.registry import get_experiment
+    from pncli.plotting.style import new_figure, save
+    cols = _metric_columns(table, names)
+    wanted = getattr(get_experiment(experiment), "sweep_metrics", None)
+    if wanted:
+        cols = [c for c in wanted if c in cols]
+    if not cols:
+        return None
+    if len(names) == 1:
+        x = names[0]
+        fig, axs = new_figure(len(cols), 1, w=6.0, h_per_row=1.5, sharex=True)
+        ok = table["status"] == "completed"
+        for ax, c in zip(axs[:, 0], cols):
+            ax.plot(table[x][ok], table[c][ok], "o-", ms=4)
+            ax.set_ylabel(c.replace("_", " "), fontsize=7)
+        for v in table[x][~ok]:
+            for ax in axs[:, 0]:
+                ax.axvline(v, color="r", ls=":", lw=1)
+        axs[-1, 0].set_xlabel(x)
+        fig.suptitle(f"sweep of {experiment} over {x}", fontsize=9)
+        return Path(save(fig, out / "sweep.png"))
+    x, y = names[0], names[1]
+    n = len(cols)
+    fig, axs = new_figure((n + 1) // 2, 2, w=9.0, h_per_row=3.0)
+    for k, c in enumerate(cols):
+        ax = axs[k // 2, k % 2]
+        piv = table.pivot_table(index=y, columns=x, values=c)
+        im = ax.pcolormesh(piv.columns.values, piv.index.values, piv.values, shading="nearest")
+        fig.colorbar(im, ax=ax)
+        ax.set_title(c, fontsize=8)
+        ax.set_xlabel(x)
+        ax.set_ylabel(y)
+    for k in range(n, axs.size):
+        axs[k // 2, k % 2].axis("off")
+    fig.suptitle(f"sweep of {experiment}: {x} x {y}", fontsize=9)
+    return Path(save(fig, out / "sweep.png"))

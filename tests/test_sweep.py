@@ -1,0 +1,89 @@
+"""pncli sweep: grids, a small sweep on a Dask cluster through --scheduler, resume, bad input."""
+
+import json
+import time
+
+import pandas as pd
+import pytest
+
+from pncli.cli import main
+from pncli.errors import PncliError
+from pncli.sweep.grid import parse_values, resolve_name
+
+
+def run_cli(args, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    out, err = capsys.readouterr()
+    return e.value.code, out, err
+
+
+def test_grid_values():
+    assert parse_values("1,2,5", "k") == [1.0, 2.0, 5.0]
+    assert parse_values("1:8:1", "k") == [float(i) for i in range(1, 9)]
+    assert parse_values("0:1:0.25", "k") == [0.0, 0.25, 0.5, 0.75, 1.0]
+    for bad in ("1:8", "8:1:1", "1:8:0", "a:b:c"):
+        with pytest.raises(PncliError, match="malformed range"):
+            parse_values(bad, "k")
+
+
+def test_names_resolve_by_prefix_or_dotted():
+    from pncli.experiments.compliance_display import ComplianceParams
+    assert resolve_name("kd", ComplianceParams) == "kd_N_per_mm"
+    assert resolve_name("parameters.alpha_deg", ComplianceParams) == "alpha_deg"
+    with pytest.raises(PncliError, match="not a parameter"):
+        resolve_name("stiffness_N", ComplianceParams)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from dask.distributed import LocalCluster
+    c = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None)
+    yield c
+    c.close()
+
+
+def test_small_sweep_on_a_cluster_through_scheduler_and_resume(cluster, tmp_path, capsys):
+    out = tmp_path / "sw"
+    args = ["sweep", "open-loop", "--grid", "duration_s=0.5,1.0", "--scheduler", cluster.scheduler_address,
+            "--out", str(out), "--json"]
+    code, stdout, err = run_cli(args, capsys)
+    assert code == 0
+    rows = json.loads(stdout)
+    assert [r["duration_s"] for r in rows] == [0.5, 1.0]
+    assert all(r["status"] == "completed" for r in rows)
+    t = pd.read_parquet(out / "sweep.parquet")
+    assert len(t) == 2 and "rod_max_m" in t.columns and t["record"].str.endswith("record.mcap").all()
+    assert (out / "duration_s=0.5" / "record.mcap").is_file()
+    # started again: the points already done are skipped, the table is the same
+    code, stdout, err = run_cli(args, capsys)
+    assert code == 0 and json.loads(stdout) == rows
+    assert json.loads((out / "sweep.json").read_text())["skipped"] == 2
+
+
+def test_failing_point_is_recorded_not_fatal(cluster, tmp_path, capsys):
+    out = tmp_path / "sw"
+    code, stdout, err = run_cli(["sweep", "open-loop", "--grid", "duration_s=0.5,-1", "--scheduler",
+                                 cluster.scheduler_address, "--out", str(out), "--json"], capsys)
+    rows = {r["duration_s"]: r for r in json.loads(stdout)}
+    assert code == 0
+    assert rows[0.5]["status"] == "completed"
+    assert rows[-1.0]["status"] == "failed" and "must be > 0" in rows[-1.0]["reason"]
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["sweep", "open-loop", "--grid", "nope=1,2"], "not a parameter"),
+    (["sweep", "open-loop", "--grid", "duration_s=1:0:1"], "malformed range"),
+    (["sweep", "nothing", "--grid", "a=1"], "unknown experiment"),
+])
+def test_bad_sweep_input(tmp_path, capsys, args, needle):
+    code, out, err = run_cli(args + ["--out", str(tmp_path / "x")], capsys)
+    assert code == 2 and needle in err and err.count("\n") == 1
+
+
+def test_unreachable_scheduler_fails_fast(tmp_path, capsys):
+    t0 = time.time()
+    code, out, err = run_cli(["sweep", "open-loop", "--grid", "duration_s=0.5", "--scheduler",
+                              "tcp://127.0.0.1:9", "--out", str(tmp_path / "x")], capsys)
+    assert code == 2 and "cannot reach the Dask scheduler" in err
+    assert time.time() - t0 < 15
