@@ -246,6 +246,9 @@ def run_all(as_json, **kw):
 def sweep(experiment, grids, scheduler, workers, out, seed, config, as_json):
     """Run EXPERIMENT over a grid of parameters, each point with its own record.
 
+    EXPERIMENT is an experiment name, or a sweep plan file (experiments/sweep-*.toml with
+    [sweep] experiment = NAME and a [grid] table of NAME = "VALUES").
+
     \b
     Example: pncli sweep compliance-display --grid kd=1:8:1
     Results: sweep.parquet (one row per point: parameters, metrics, checks, record) and

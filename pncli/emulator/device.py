@@ -29,7 +29,7 @@ from pncli.backends.serial.messages import (
     FaultFlag, Hello, HelloAck, HelloAckFlag, Message, Sample, Status, StatusCode,
 )
 from pncli.plant.params import RigParams
-from pncli.plant.rig import SimulatedRig
+from pncli.plant.rig import SimulatedRig, warm_up
 
 __all__ = ["DeviceCalibration", "DeviceModel", "WATCHDOG_TICKS"]
 
@@ -120,6 +120,7 @@ class DeviceModel:
                  lockstep: bool = False, protocol_version: int | None = None, schema_hash: int | None = None,
                  boot_seed: int = 0):
         self.rig = rig
+        warm_up(rig)  # compile before serving: a compile must not look like a stalled device
         self.plant = SimulatedRig(rig, seed=seed, initial=initial)
         self.period_us = int(round(self.plant.period_s * 1e6))
         self.watchdog_ticks = int(watchdog_ticks)

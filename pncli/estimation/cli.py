@@ -159,3 +159,20 @@ def run_force_estimation(link, calibration, as_json, **kw):
     _check_link(link)
     overrides = {"link": link} if link is not None else {}
     _emit(_execute(ForceEstimation, as_json, overrides, calibration=calibration, **kw), as_json)
+
+
+def _standalone(argv=None) -> None:  # pragma: no cover - until pncli/cli.py registers the commands
+    """``python -m pncli.estimation.cli identify|force-estimation ...`` with one-line errors."""
+    group = click.Group("pncli-estimation", commands={"identify": identify, "force-estimation": run_force_estimation})
+    try:
+        group.main(args=argv, prog_name="python -m pncli.estimation.cli", standalone_mode=False)
+    except click.ClickException as e:
+        click.echo(f"error: {e.format_message()}", err=True)
+        sys.exit(2)
+    except PncliError as e:
+        click.echo(f"error: {e}", err=True)
+        sys.exit(e.exit_code)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    _standalone()

@@ -48,7 +48,7 @@ def _s(freqs_hz):
     return 2j * np.pi * np.asarray(freqs_hz, float)
 
 
-def eq4_impedance(freqs_hz, cp) -> np.ndarray:
+def eq4_impedance(freqs_hz, cp, Gp=None) -> np.ndarray:
     """Eq. 4, ``A G_p C2 / (1 - Q G_p)``, from controller parameters ``cp`` (N s/m, complex).
 
     Parameters
@@ -56,9 +56,12 @@ def eq4_impedance(freqs_hz, cp) -> np.ndarray:
     freqs_hz : array_like
     cp : ControllerParams
         Uses ``m_n_kg``, ``b_n_N_s_per_m``, ``T_q_s``, ``T_p_s``, ``T_c_s``, ``area_m2``.
+    Gp : array_like or None
+        The pressure loop's response at ``freqs_hz``; default the design model
+        ``1/(1 + T_p s)``.  Pass a measured one to see what Eq. 4 predicts with it.
     """
     s = _s(freqs_hz)
-    Gp = 1.0 / (1.0 + cp.T_p_s * s)
+    Gp = 1.0 / (1.0 + cp.T_p_s * s) if Gp is None else np.asarray(Gp, complex)
     Q = 1.0 / (1.0 + cp.T_q_s * s)
     C2 = (cp.m_n_kg * s + cp.b_n_N_s_per_m) * (1.0 + cp.T_p_s * s) / (cp.area_m2 * (1.0 + cp.T_c_s * s) ** 2)
     return cp.area_m2 * Gp * C2 / (1.0 - Q * Gp)

@@ -72,7 +72,7 @@ class ForceEstimationParams:
     sine_cycles: int = param(6, unit="1", positive=True)
     model_fmin_hz: float = param(0.2, unit="Hz", positive=True, help="band of Eq. 17 fitted to Eq. 4 (no calibration)")
     model_fmax_hz: float = param(10.0, unit="Hz", positive=True)
-    T1_s: float = param(0.002, unit="s", positive=True, help="Eq. 17 T_1 without a calibration")
+    T1_s: float = param(0.005, unit="s", positive=True, help="Eq. 17 T_1 without a calibration")
 
 
 class ForceEstimation(Experiment):

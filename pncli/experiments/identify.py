@@ -72,7 +72,7 @@ class IdentifyParams:
     fade_s: float = param(1.0, unit="s", positive=True, help="linear fade-in at the start")
     lift_s: float = param(1.5, unit="s", positive=True)
     settle_s: float = param(1.5, unit="s", positive=True)
-    T1_s: float = param(0.002, unit="s", positive=True, help="fixed small pole of Eq. 17")
+    T1_s: float = param(0.005, unit="s", positive=True, help="fixed small pole of Eq. 17")
     cal_fmax_hz: float = param(2.0, unit="Hz", positive=True,
                                help="the calibration's Eq. 17 is fitted over fmin_hz..cal_fmax_hz")
 
@@ -179,16 +179,25 @@ class Identify(Experiment):
         fit = fit_eq17(f, I_id, p.T1_s)
         cp = types.SimpleNamespace(**reader.metadata["controller"])
         I4 = eq4_impedance(f, cp)
+        # diagnostic: the pressure loop G_p = P / P_cmd as it ran (the force is the instrument
+        # variable, so the loop's own noise does not bias it), and Eq. 4 with it
+        P = reader.array("/sensors", "pressure_Pa")[:, i]
+        Pc = reader.array("/controller", "p_cmd_Pa")[:, i]
+        kw = dict(start_index=k0, n_periods=p.n_periods)
+        Gp = (h1_periodic(F, P, dt, p.period_s, f, **kw).H1 / h1_periodic(F, Pc, dt, p.period_s, f, **kw).H1)
+        I4_gp = eq4_impedance(f, cp, Gp)
         mfit = fit_eq17(f, I4, p.T1_s)
         an = eq4_analytic(cp)
-        # the band where the observer imposes the nominal model, |Q| >= 0.9 (f <= 0.48/(2 pi T_q))
+        # the band where the observer imposes the nominal model: |Q| >= 0.9, f <= 0.484 / (2 pi T_q)
         f_dob = np.sqrt(1 / 0.9 ** 2 - 1) / (2 * np.pi * cp.T_q_s)
         cb = f <= p.cal_fmax_hz + 1e-9
         calfit = fit_eq17(f[cb], I_id[cb], p.T1_s)
         seg = slice(k0, k0 + p.n_periods * int(round(p.period_s / dt)))
         home = float(reader.metadata["geometry"]["stroke_m"]) / 2
-        return dict(f=f, I_id=I_id, coh=frf.coherence, I4=I4, fit=fit, mfit=mfit, analytic=an, cp=cp,
-                    f_dob=f_dob, calfit=calfit, cal_coh_min=float(np.min(frf.coherence[cb])), F=F[seg],
+        dev = lambda I: float(100 * np.max(np.abs(I[cb] / I_id[cb] - 1)))  # noqa: E731
+        return dict(f=f, I_id=I_id, coh=frf.coherence, I4=I4, Gp=Gp, I4_gp=I4_gp, fit=fit, mfit=mfit,
+                    analytic=an, cp=cp, f_dob=f_dob, calfit=calfit, cal_coh_min=float(np.min(frf.coherence[cb])),
+                    dev_eq4_pct=dev(I4), dev_eq4_gp_pct=dev(I4_gp), F=F[seg],
                     rod_excursion_m=float(np.max(np.abs(rod[seg, i] - home))),
                     rod_all_excursion_m=float(np.max(np.abs(rod[seg] - home))), dt=dt)
 
@@ -211,13 +220,20 @@ class Identify(Experiment):
             "cal_fit_rms_deg": r["calfit"].rms_deg, "cal_fmin_hz": self.p.fmin_hz, "cal_fmax_hz": self.p.cal_fmax_hz,
             "cal_coherence_min": r["cal_coh_min"],
             "dob_band_hz": r["f_dob"],
+            # diagnostics over the calibration band: max |I / I_id - 1| (complex), % of Eq. 4 with the
+            # design G_p = 1/(1 + T_p s) and of Eq. 4 with G_p as measured in this run
+            "eq4_vs_id_cal_band_pct": r["dev_eq4_pct"], "eq4_measured_Gp_vs_id_cal_band_pct": r["dev_eq4_gp_pct"],
             "force_rms_N": float(np.std(r["F"])), "force_peak_N": float(np.max(np.abs(r["F"]))),
             "rod_excursion_mm": 1e3 * r["rod_excursion_m"], "rod_excursion_all_mm": 1e3 * r["rod_all_excursion_m"],
             "lines": {"f_hz": r["f"].tolist(), "gain_id_N_s_per_m": np.abs(r["I_id"]).tolist(),
                       "phase_id_deg": np.degrees(np.angle(r["I_id"])).tolist(),
                       "gain_eq4_N_s_per_m": np.abs(r["I4"]).tolist(),
                       "phase_eq4_deg": np.degrees(np.angle(r["I4"])).tolist(),
-                      "coherence": r["coh"].tolist()},
+                      "coherence": r["coh"].tolist(),
+                      "gain_Gp_measured": np.abs(r["Gp"]).tolist(),
+                      "phase_Gp_measured_deg": np.degrees(np.angle(r["Gp"])).tolist(),
+                      "gain_eq4_Gp_measured_N_s_per_m": np.abs(r["I4_gp"]).tolist(),
+                      "phase_eq4_Gp_measured_deg": np.degrees(np.angle(r["I4_gp"])).tolist()},
         }
         lim = self.file.checks
         checks = [

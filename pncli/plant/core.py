@@ -35,7 +35,8 @@ from numba import njit
 from pncli.kinematics._kernels import leg_vectors, leg_vectors_into, rot_rpy, twist_jacobian, twist_jacobian_into
 
 __all__ = ["NX", "NP", "iso6358_flow", "rhs", "schedule_period", "advance_period", "aux_outputs",
-           "pack_params", "chamber_rates", "step_period", "make_workspace"]
+           "pack_params", "chamber_rates", "step_period", "make_workspace", "dp54_period",
+           "RTOL", "ATOL", "STATE_SCALE"]
 
 NX = 44
 R_GAS = 287.05      # J/(kg K), dry air
@@ -132,35 +133,6 @@ def _port_flow(p1, T1, p2, T2, C, b, r_lam):
     if p1 >= p2:
         return iso6358_flow(p1, p2, T1, C, b, r_lam), T1
     return -iso6358_flow(p2, p1, T2, C, b, r_lam), T2
-
-
-@njit(cache=True, fastmath=True, error_model="numpy")
-def _chol_solve6(A, b, Lm, y, xo):
-    """Cholesky solve ``A xo = b`` of the symmetric positive definite 6x6 mass matrix.
-
-    Only the lower triangle of ``A`` is read.  ``Lm`` receives the factor with the
-    *reciprocal* of each pivot on its diagonal (one division per pivot instead of one per
-    element).
-    """
-    for i in range(6):
-        for j in range(i + 1):
-            s = A[i, j]
-            for k in range(j):
-                s -= Lm[i, k] * Lm[j, k]
-            if i == j:
-                Lm[i, i] = 1.0 / np.sqrt(s)
-            else:
-                Lm[i, j] = s * Lm[j, j]
-    for i in range(6):
-        s = b[i]
-        for k in range(i):
-            s -= Lm[i, k] * y[k]
-        y[i] = s * Lm[i, i]
-    for i in range(5, -1, -1):
-        s = y[i]
-        for k in range(i + 1, 6):
-            s -= Lm[k, i] * xo[k]
-        xo[i] = s * Lm[i, i]
 
 
 @njit(cache=True)
@@ -369,41 +341,34 @@ def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     I11 = R10 * Ixx * R10 + R11 * Iyy * R11 + R12 * Izz * R12 - M * c1 * c1 + Mcc
     I12 = R10 * Ixx * R20 + R11 * Iyy * R21 + R12 * Izz * R22 - M * c1 * c2
     I22 = R20 * Ixx * R20 + R21 * Iyy * R21 + R22 * Izz * R22 - M * c2 * c2 + Mcc
-    # lower triangle of the mass matrix (all that the Cholesky solve reads)
-    Mm[0, 0] = M
-    Mm[1, 0] = 0.0
-    Mm[1, 1] = M
-    Mm[2, 0] = 0.0
-    Mm[2, 1] = 0.0
-    Mm[2, 2] = M
-    # M [c]x block: Mm[3:6, 0:3] = M [c]x
-    Mm[3, 0] = 0.0
-    Mm[3, 1] = -M * c2
-    Mm[3, 2] = M * c1
-    Mm[4, 0] = M * c2
-    Mm[4, 1] = 0.0
-    Mm[4, 2] = -M * c0
-    Mm[5, 0] = -M * c1
-    Mm[5, 1] = M * c0
-    Mm[5, 2] = 0.0
-    Mm[3, 3] = I00
-    Mm[4, 3] = I01
-    Mm[4, 4] = I11
-    Mm[5, 3] = I02
-    Mm[5, 4] = I12
-    Mm[5, 5] = I22
-    # rods reflected through J, leg forces through J^T
-    mr = prm[I_MROD]
+    # mass matrix, lower triangle m<row><col>: rigid platform about the origin ...
+    m00 = M
+    m10 = 0.0
+    m11 = M
+    m20 = 0.0
+    m21 = 0.0
+    m22 = M
+    m30 = 0.0            # M [c]x block (rows 3:6, columns 0:3)
+    m31 = -M * c2
+    m32 = M * c1
+    m40 = M * c2
+    m41 = 0.0
+    m42 = -M * c0
+    m50 = -M * c1
+    m51 = M * c0
+    m52 = 0.0
+    m33 = I00
+    m43 = I01
+    m44 = I11
+    m53 = I02
+    m54 = I12
+    m55 = I22
+    # ... and the leg forces through J^T
     for a in range(6):
         s = 0.0
         for i in range(6):
             s += Jt[i, a] * f_leg[i]
         W[a] = s
-        for bb in range(a + 1):
-            s = 0.0
-            for i in range(6):
-                s += Jt[i, a] * Jt[i, bb]
-            Mm[a, bb] += mr * s
     # gravity at the centre of mass: F = (0, 0, -M g), tau = c x F
     Fgz = -M * prm[I_G]
     W[2] += Fgz
@@ -451,7 +416,115 @@ def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     else:
         out[30] = 0.0
         out[31] = 0.0
-    _chol_solve6(Mm, W, Lm, yv, acc)
+    # ... plus the rod masses reflected through J: m_r J^T J (J-dot terms neglected)
+    g00 = g10 = g11 = g20 = g21 = g22 = g30 = g31 = g32 = g33 = g40 = 0.0
+    g41 = g42 = g43 = g44 = g50 = g51 = g52 = g53 = g54 = g55 = 0.0
+    for i in range(6):
+        j0, j1, j2, j3, j4, j5 = Jt[i, 0], Jt[i, 1], Jt[i, 2], Jt[i, 3], Jt[i, 4], Jt[i, 5]
+        g00 += j0 * j0
+        g10 += j1 * j0
+        g11 += j1 * j1
+        g20 += j2 * j0
+        g21 += j2 * j1
+        g22 += j2 * j2
+        g30 += j3 * j0
+        g31 += j3 * j1
+        g32 += j3 * j2
+        g33 += j3 * j3
+        g40 += j4 * j0
+        g41 += j4 * j1
+        g42 += j4 * j2
+        g43 += j4 * j3
+        g44 += j4 * j4
+        g50 += j5 * j0
+        g51 += j5 * j1
+        g52 += j5 * j2
+        g53 += j5 * j3
+        g54 += j5 * j4
+        g55 += j5 * j5
+    mr = prm[I_MROD]
+    m00 += mr * g00
+    m10 += mr * g10
+    m11 += mr * g11
+    m20 += mr * g20
+    m21 += mr * g21
+    m22 += mr * g22
+    m30 += mr * g30
+    m31 += mr * g31
+    m32 += mr * g32
+    m33 += mr * g33
+    m40 += mr * g40
+    m41 += mr * g41
+    m42 += mr * g42
+    m43 += mr * g43
+    m44 += mr * g44
+    m50 += mr * g50
+    m51 += mr * g51
+    m52 += mr * g52
+    m53 += mr * g53
+    m54 += mr * g54
+    m55 += mr * g55
+    # LDL^T factorisation (unit lower L, no square roots) and the two triangular solves
+    d0 = m00
+    id0 = 1.0 / d0
+    u10 = m10
+    l10 = u10 * id0
+    u20 = m20
+    l20 = u20 * id0
+    u30 = m30
+    l30 = u30 * id0
+    u40 = m40
+    l40 = u40 * id0
+    u50 = m50
+    l50 = u50 * id0
+    d1 = m11 - l10 * u10
+    id1 = 1.0 / d1
+    u21 = m21 - l20 * u10
+    l21 = u21 * id1
+    u31 = m31 - l30 * u10
+    l31 = u31 * id1
+    u41 = m41 - l40 * u10
+    l41 = u41 * id1
+    u51 = m51 - l50 * u10
+    l51 = u51 * id1
+    d2 = m22 - l20 * u20 - l21 * u21
+    id2 = 1.0 / d2
+    u32 = m32 - l30 * u20 - l31 * u21
+    l32 = u32 * id2
+    u42 = m42 - l40 * u20 - l41 * u21
+    l42 = u42 * id2
+    u52 = m52 - l50 * u20 - l51 * u21
+    l52 = u52 * id2
+    d3 = m33 - l30 * u30 - l31 * u31 - l32 * u32
+    id3 = 1.0 / d3
+    u43 = m43 - l40 * u30 - l41 * u31 - l42 * u32
+    l43 = u43 * id3
+    u53 = m53 - l50 * u30 - l51 * u31 - l52 * u32
+    l53 = u53 * id3
+    d4 = m44 - l40 * u40 - l41 * u41 - l42 * u42 - l43 * u43
+    id4 = 1.0 / d4
+    u54 = m54 - l50 * u40 - l51 * u41 - l52 * u42 - l53 * u43
+    l54 = u54 * id4
+    d5 = m55 - l50 * u50 - l51 * u51 - l52 * u52 - l53 * u53 - l54 * u54
+    id5 = 1.0 / d5
+    y0 = W[0]
+    y1 = W[1] - l10 * y0
+    y2 = W[2] - l20 * y0 - l21 * y1
+    y3 = W[3] - l30 * y0 - l31 * y1 - l32 * y2
+    y4 = W[4] - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3
+    y5 = W[5] - l50 * y0 - l51 * y1 - l52 * y2 - l53 * y3 - l54 * y4
+    a5 = y5 * id5
+    a4 = y4 * id4 - l54 * a5
+    a3 = y3 * id3 - l43 * a4 - l53 * a5
+    a2 = y2 * id2 - l32 * a3 - l42 * a4 - l52 * a5
+    a1 = y1 * id1 - l21 * a2 - l31 * a3 - l41 * a4 - l51 * a5
+    a0 = y0 * id0 - l10 * a1 - l20 * a2 - l30 * a3 - l40 * a4 - l50 * a5
+    acc[0] = a0
+    acc[1] = a1
+    acc[2] = a2
+    acc[3] = a3
+    acc[4] = a4
+    acc[5] = a5
     # pose kinematics: roll-pitch-yaw rates from the angular velocity (inverse of E)
     phid = (cps * w0 + sps * w1) / ct
     out[0] = v0
@@ -629,15 +702,174 @@ def advance_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, pla
                     np.empty(n), np.empty(6), np.empty(6, dtype=np.int64), ws)
 
 
+# -- error-controlled integrator: Dormand-Prince 5(4) ----------------------------------
+
+#: Relative tolerance of the Dormand-Prince 5(4) integrator (docs/simulator-performance.md).
+RTOL = 3e-6
+#: Typical magnitude of each state; the absolute tolerance is ``RTOL * STATE_SCALE``.
+STATE_SCALE = np.concatenate((
+    np.full(3, 1e-2),    # position, m
+    np.full(3, 1e-1),    # angles, rad
+    np.full(3, 1e-1),    # velocity, m/s
+    np.full(3, 1.0),     # angular velocity, rad/s
+    np.full(6, 5e-9),    # air mass, kg
+    np.full(6, 300.0),   # temperature, K
+    np.full(6, 2e-5),    # bristle deflection, m
+    np.array([1e-3, 1e-1]),   # finger position (m) and velocity (m/s)
+    np.full(12, 1e-8),   # cumulative port masses, kg
+))
+#: Absolute tolerance per state.
+ATOL = RTOL * STATE_SCALE
+#: First trial step of every period (s), capped by the maximum step.
+FIRST_STEP_S = 5e-4
+
+# Dormand & Prince (1980) tableau; the 5th-order solution is propagated (FSAL)
+_C2, _C3, _C4, _C5 = 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0
+_A21 = 1.0 / 5.0
+_A31, _A32 = 3.0 / 40.0, 9.0 / 40.0
+_A41, _A42, _A43 = 44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0
+_A51, _A52, _A53, _A54 = 19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0
+_A61, _A62, _A63, _A64, _A65 = (9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0,
+                                -5103.0 / 18656.0)
+_B1, _B3, _B4, _B5, _B6 = 35.0 / 384.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0
+_E1, _E3, _E4, _E5, _E6, _E7 = (71.0 / 57600.0, -71.0 / 16695.0, 71.0 / 1920.0, -17253.0 / 339200.0,
+                                22.0 / 525.0, -1.0 / 40.0)
+# step-size control (Hairer, Norsett & Wanner, Solving ODEs I, II.4: PI control of DOPRI5)
+_SAFE, _BETA = 0.9, 0.04
+_ALPHA = 0.2 - 0.75 * _BETA
+_FAC_MIN, _FAC_MAX = 0.2, 5.0
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _eval(x, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, out, fl, ws):
+    """:func:`rhs` at ``tau`` s into the period (push and link forces linear over the period)."""
+    a = tau / Tp
+    for i in range(6):
+        fl[i] = fl0[i] + (fl1[i] - fl0[i]) * a
+    rhs(x, valve, fp0 + (fp1 - fp0) * a, fl, prm, base, plat, L0, fing, out, ws)
+
+
+@njit(cache=True, error_model="numpy")
+def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
+                max_step, rtol, atol, open_time, wk, fl, valve, ws, stats):
+    """Integrate ``x`` over one PWM period with the error-controlled Dormand-Prince 5(4) pair.
+
+    Segment by segment (constant valve state, boundaries ``seg_t``), so that no step
+    straddles a valve switching instant; inside a segment the step follows the local
+    error estimate (RMS over the states of ``err_i / (atol_i + rtol max(|x_i|, |x_new_i|))``
+    <= 1) with PI step-size control.  The step restarts at ``min(FIRST_STEP_S, max_step)``
+    every period, so the result depends on the state and the period's inputs only.
+
+    ``wk`` (9, n) scratch, ``fl`` (6,) scratch, ``valve`` (6,) int scratch, ``ws`` the
+    :func:`make_workspace` tuple.  ``stats`` (3,) int accumulates accepted steps,
+    rejected steps and right-hand-side evaluations.  ``open_time`` as in
+    :func:`advance_period`.  Returns the number of accepted steps.
+    """
+    n = x.shape[0]
+    k1, k2, k3, k4, k5, k6, k7, xt, xn = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5], wk[6], wk[7], wk[8]
+    for i in range(6):
+        open_time[i] = 0.0
+    h = FIRST_STEP_S
+    if h > max_step:
+        h = max_step
+    err_old = 1e-4
+    accepted = 0
+    for s in range(nseg):
+        t = seg_t[s]
+        tb = seg_t[s + 1]
+        for i in range(6):
+            valve[i] = seg_v[s, i]
+            if valve[i] > 0:
+                open_time[i] += tb - t
+        _eval(x, t, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k1, fl, ws)
+        stats[2] += 1
+        rejected = False
+        while tb - t > 1e-13:
+            rest = tb - t
+            hs = h
+            truncated = False
+            if 1.01 * hs >= rest:
+                hs = rest
+                truncated = True
+            for j in range(n):
+                xt[j] = x[j] + hs * _A21 * k1[j]
+            _eval(xt, t + _C2 * hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k2, fl, ws)
+            for j in range(n):
+                xt[j] = x[j] + hs * (_A31 * k1[j] + _A32 * k2[j])
+            _eval(xt, t + _C3 * hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k3, fl, ws)
+            for j in range(n):
+                xt[j] = x[j] + hs * (_A41 * k1[j] + _A42 * k2[j] + _A43 * k3[j])
+            _eval(xt, t + _C4 * hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k4, fl, ws)
+            for j in range(n):
+                xt[j] = x[j] + hs * (_A51 * k1[j] + _A52 * k2[j] + _A53 * k3[j] + _A54 * k4[j])
+            _eval(xt, t + _C5 * hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k5, fl, ws)
+            for j in range(n):
+                xt[j] = x[j] + hs * (_A61 * k1[j] + _A62 * k2[j] + _A63 * k3[j] + _A64 * k4[j]
+                                     + _A65 * k5[j])
+            _eval(xt, t + hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k6, fl, ws)
+            for j in range(n):
+                xn[j] = x[j] + hs * (_B1 * k1[j] + _B3 * k3[j] + _B4 * k4[j] + _B5 * k5[j] + _B6 * k6[j])
+            _eval(xn, t + hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k7, fl, ws)
+            stats[2] += 6
+            acc = 0.0
+            for j in range(n):
+                e = hs * (_E1 * k1[j] + _E3 * k3[j] + _E4 * k4[j] + _E5 * k5[j] + _E6 * k6[j]
+                          + _E7 * k7[j])
+                sc = atol[j] + rtol * max(abs(x[j]), abs(xn[j]))
+                q = e / sc
+                acc += q * q
+            err = np.sqrt(acc / n)
+            if err <= 1.0:
+                # accept; PI control of the next step
+                t = tb if truncated else t + hs
+                for j in range(n):
+                    x[j] = xn[j]
+                    k1[j] = k7[j]
+                accepted += 1
+                stats[0] += 1
+                e1 = err if err > 1e-10 else 1e-10
+                fac = _SAFE * e1 ** (-_ALPHA) * err_old ** _BETA
+                if fac < _FAC_MIN:
+                    fac = _FAC_MIN
+                if fac > _FAC_MAX:
+                    fac = _FAC_MAX
+                if rejected and fac > 1.0:
+                    fac = 1.0
+                rejected = False
+                err_old = err if err > 1e-4 else 1e-4
+                if truncated:
+                    if fac < 1.0:
+                        h = hs * fac
+                else:
+                    h = hs * fac
+            else:
+                # reject (NaN included: a trial stage left the physical domain)
+                stats[1] += 1
+                rejected = True
+                fac = 0.2
+                if err == err:
+                    fac = _SAFE * err ** -0.2
+                    if fac < _FAC_MIN:
+                        fac = _FAC_MIN
+                h = hs * fac
+                if h < 1e-12:
+                    raise RuntimeError("plant integrator: step size underflow")
+            if h > max_step:
+                h = max_step
+    return accepted
+
+
 @njit(cache=True)
 def step_period(x, duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s, ev_n, seg_t, seg_v,
-                fp0, fp1, fl0, fl1, prm, base, plat, L0, fing, max_step, open_time, d_out,
-                flows_in, flows_out):
-    """One PWM period in one call: :func:`schedule_period` then :func:`advance_period`.
+                fp0, fp1, fl0, fl1, prm, base, plat, L0, fing, max_step, atol, open_time, d_out,
+                flows_in, flows_out, stats):
+    """One PWM period in one call: :func:`schedule_period`, then :func:`dp54_period`.
 
     ``duties`` (6,) are clipped to [0, 1] into ``d_out``; ``flows_in`` / ``flows_out``
-    receive the mean supply and exhaust mass flows over the period (kg/s).  The other
-    arguments are those of the two functions.  Returns the number of RK4 steps.
+    receive the mean supply and exhaust mass flows over the period (kg/s); ``atol`` (n,)
+    is the absolute tolerance (``RTOL * STATE_SCALE``); ``stats`` (3,) int accumulates
+    accepted steps, rejected steps and right-hand-side evaluations.  The other arguments
+    are those of the two functions.  Returns the number of accepted steps.
     """
     for i in range(6):
         d = duties[i]
@@ -648,13 +880,17 @@ def step_period(x, duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s
         d_out[i] = d
     nseg = schedule_period(d_out, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s, ev_n,
                            seg_t, seg_v)
+    n = x.shape[0]
     m_in0 = np.empty(6)
     m_out0 = np.empty(6)
     for i in range(6):
         m_in0[i] = x[32 + i]
         m_out0[i] = x[38 + i]
-    steps = advance_period(x, nseg, seg_t, seg_v, T, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
-                           max_step, open_time)
+    ws = (np.empty(6), np.empty((6, 3)), np.empty((6, 3)), np.empty((6, 6)), np.empty((3, 3)),
+          np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((6, 6)), np.empty(6), np.empty(6))
+    steps = dp54_period(x, nseg, seg_t, seg_v, T, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
+                        max_step, RTOL, atol, open_time, np.empty((9, n)), np.empty(6),
+                        np.empty(6, dtype=np.int64), ws, stats)
     for i in range(6):
         flows_in[i] = (x[32 + i] - m_in0[i]) / T
         flows_out[i] = (x[38 + i] - m_out0[i]) / T

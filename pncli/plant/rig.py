@@ -19,7 +19,7 @@ from pncli.plant import core
 from pncli.plant.params import RigParams
 from pncli.plant.sensors import SensorModel
 
-__all__ = ["SimulatedRig", "FingerContact", "shell_normal"]
+__all__ = ["SimulatedRig", "FingerContact", "shell_normal", "warm_up"]
 
 
 def shell_normal(alpha_rad: float, beta_rad: float) -> np.ndarray:
@@ -169,13 +169,18 @@ class SimulatedRig:
         d = np.empty(6)
         flows_in = np.empty(6)
         flows_out = np.empty(6)
-        # one compiled call: duty clipping, valve schedule, RK4 over the period, mean flows
+        stats = self.__dict__.get("integrator_stats")
+        if stats is None:  # accepted steps, rejected steps, rhs evaluations (since creation)
+            stats = self.integrator_stats = np.zeros(3, dtype=np.int64)
+        # one compiled call: duty clipping, valve schedule, Dormand-Prince 5(4) over the
+        # period split at the valve switching instants, mean port flows
         self.rk4_steps += core.step_period(
             self.x, np.ascontiguousarray(duties, dtype=float).reshape(6), T, v.opening_delay_s,
             v.closing_delay_s, v.pwm_resolution_s, self._coil_prev, self._valve_now, self._ev_t,
             self._ev_s, self._ev_n, self._seg_t, self._seg_v, self._push(t0), self._push(t0 + T),
             self._flink(t0), self._flink(t0 + T), self.prm, self._base, self._plat, self._L0,
-            self._fing, self.rig.integrator.max_step_s, self._open_time, d, flows_in, flows_out)
+            self._fing, self.rig.integrator.max_step_s, core.ATOL, self._open_time, d, flows_in,
+            flows_out, stats)
         self._flows_in = flows_in
         self._flows_out = flows_out
         self._last_duties = d
@@ -215,3 +220,14 @@ class SimulatedRig:
             "contact_point_m": cp if self.finger is not None else np.zeros(3),
             "link_force_N": self._flink(self.t_s),
         }
+
+
+def warm_up(rig: RigParams) -> None:
+    """Compile the numba kernels now (a throwaway rig, one period), not at the first tick.
+
+    A real-time device (the emulator) must not stall its first period on a compile.
+    """
+    r = SimulatedRig(rig, seed=0, initial="home")
+    r.step(np.full(6, 0.3))
+    r.measure()
+    r.truth()

@@ -22,7 +22,7 @@ from pncli.backends.serial.host import open_serial_backend
 from pncli.backends.serial.rt import request_realtime
 from pncli.errors import PncliError
 
-__all__ = ["emulate", "calibrate_sensors", "open_serial_backend"]
+__all__ = ["emulate", "calibrate_sensors", "open_serial_backend", "COMMANDS"]
 
 
 def _err(line: str) -> None:
@@ -97,16 +97,20 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
     sched = request_realtime(rt_priority)
     _err(f"emulating rig '{rig.name}' (seed {seed}, {mode}, period {device.period_us} us, scheduling {sched}) "
          f"on {transport.url}; Ctrl-C to stop")
-    old_term = None
+    old = None
     if threading.current_thread() is threading.main_thread():
-        old_term = signal.signal(signal.SIGTERM, lambda *_: emu.stop())
+        # SIGTERM stops cleanly; SIGINT is Ctrl-C even when started as a background job
+        # (which inherits SIGINT ignored)
+        old = (signal.signal(signal.SIGTERM, lambda *_: emu.stop()),
+               signal.signal(signal.SIGINT, signal.default_int_handler))
     try:
         emu.run()
     except KeyboardInterrupt:
         emu.stopped_reason = "interrupted"
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        if old is not None:
+            signal.signal(signal.SIGTERM, old[0])
+            signal.signal(signal.SIGINT, old[1])
         transport.close()
         stats = emu.stats()
         if logf is not None:
@@ -151,3 +155,7 @@ def calibrate_sensors(port, out_path, samples, base_path, timeout_s):
     click.echo("pot offsets (counts): " + " ".join(f"{x:.2f}" for x in cal.pot_offset))
     click.echo("pressure offsets (counts): " + " ".join(f"{x:.2f}" for x in cal.pressure_offset))
     click.echo(f"force offset (counts): {cal.force_offset:.2f}")
+
+
+#: The commands to register on the main ``pncli`` group.
+COMMANDS = (emulate, calibrate_sensors)

@@ -1,0 +1,41 @@
+"""`pncli run step-response --backend serial` against the emulator in lock-step: same experiment."""
+
+import json
+
+import pytest
+
+from pncli.emulator import DeviceModel, Emulator, PtyTransport
+from pncli.experiments.registry import get_experiment
+from pncli.experiments.runner import RunOptions, run_experiment
+from pncli.plant.params import load_rig
+from pncli.recorder import open_record
+
+
+def test_step_response_over_serial_lockstep_matches_the_simulator(tmp_path):
+    rig = load_rig()
+    dev = DeviceModel(rig, seed=0, lockstep=True)
+    tr = PtyTransport()
+    emu = Emulator(dev, tr, mode="lockstep").start()
+    try:
+        ser = run_experiment(get_experiment("step-response"),
+                             RunOptions("step-response", overrides={"axes": ["z", "roll"]}, backend="serial",
+                                        port=tr.url, out=tmp_path / "serial", progress=False))
+    finally:
+        emu.stop()
+        emu.join(2)
+        tr.close()
+    sim = run_experiment(get_experiment("step-response"),
+                         RunOptions("step-response", overrides={"axes": ["z", "roll"]}, out=tmp_path / "sim",
+                                    progress=False))
+    assert ser["status"] == "completed", ser["reason"]
+    assert all(c["passed"] for c in ser["checks"])
+    for ax in ("z", "roll"):
+        for m in ("rms_dev_pct", "steady_state_err_pct", "max_cross_coupling_pct"):
+            # the same plant and seed; the wire quantises duties to 1e-4 and readings to ADC counts
+            assert ser["metrics"][ax][m] == pytest.approx(sim["metrics"][ax][m], abs=0.5), (ax, m)
+    t = ser["timing"]
+    assert t["frames_corrupt"] == 0 and t["frames_lost"] == 0
+    a, b = open_record(tmp_path / "serial" / "record.mcap"), open_record(tmp_path / "sim" / "record.mcap")
+    # the same record shape, less the simulator's truth
+    assert set(a.topics()) == set(b.topics()) - {"/truth/pose", "/truth/legs", "/truth/external"}
+    assert a.message_count("/sensors") == b.message_count("/sensors")
