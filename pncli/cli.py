@@ -14,6 +14,8 @@ from pathlib import Path
 import click
 
 from pncli import __version__
+from pncli.cli_common import (Progress, common_run_options, emit_json, execute_run, progress_factory,
+                              report_run)
 from pncli.errors import PncliError
 
 __all__ = ["main", "cli"]
@@ -21,8 +23,7 @@ __all__ = ["main", "cli"]
 _AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 
 
-def _emit_json(obj) -> None:
-    click.echo(json.dumps(obj, indent=2))
+_emit_json = emit_json
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -45,7 +46,7 @@ def cli():
 
 
 # -- geometry --------------------------------------------------------------------------
-@cli.command()
+@cli.command(short_help="J^T J at the compliance centre beside Eq. 9; the workspace.")
 @click.option("--rig", type=click.Path(), default=None, help="Rig parameter file (default: the packaged rig.toml).")
 @click.option("--fit", is_flag=True, help="Refit a symmetric geometry to Eq. 9 and print it (TOML).")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
@@ -93,72 +94,11 @@ def geometry(rig, fit, as_json):
 
 
 # -- run ---------------------------------------------------------------------------------
-def _common_run_options(f):
-    opts = [
-        click.option("--backend", default="sim", show_default=True, metavar="sim|serial",
-                     help="Where to run: the simulated rig or a rig on a serial port."),
-        click.option("--port", default=None, help="Serial device path or socket://host:port (serial backend)."),
-        click.option("--seed", type=int, default=0, show_default=True, help="Seed of the simulator's sensor noise."),
-        click.option("--out", type=click.Path(), default=None, help="Run folder (default: logs/<time>-<experiment>)."),
-        click.option("--config", type=click.Path(), default=None,
-                     help="Experiment file (default: experiments/<experiment>.toml)."),
-        click.option("--rig", type=click.Path(), default=None, help="Rig parameter file."),
-        click.option("--controller", type=click.Path(), default=None, help="Controller parameter file."),
-        click.option("--sensor-calibration", type=click.Path(), default=None,
-                     help="Serial backend: counts -> SI calibration file."),
-        click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout (quiet)."),
-    ]
-    for o in reversed(opts):
-        f = o(f)
-    return f
-
-
-class _Progress:
-    """A click progress bar on stderr with ``update`` and ``close``."""
-
-    def __init__(self, total, label):
-        self._bar = click.progressbar(length=max(total, 1), label=label, file=sys.stderr, show_eta=True)
-        self._bar.__enter__()
-
-    def update(self, n):
-        self._bar.update(n)
-
-    def close(self):
-        self._bar.__exit__(None, None, None)
-
-
-def _progress_factory(label):
-    return lambda total: _Progress(total, label)
-
-
-def _run(name, as_json, overrides=None, **kw) -> dict:
-    from pncli.experiments.registry import get_experiment
-    from pncli.experiments.runner import RunOptions, run_experiment
-    cls = get_experiment(name)
-    opts = RunOptions(experiment=name, config=kw.get("config"), overrides=overrides or {},
-                      backend=kw.get("backend", "sim"), port=kw.get("port"), seed=kw.get("seed", 0),
-                      out=kw.get("out"), rig=kw.get("rig"), controller=kw.get("controller"),
-                      sensor_calibration=kw.get("sensor_calibration"), progress=not as_json)
-    summary = run_experiment(cls, opts, _progress_factory(f"{name:>18s}"))
-    return summary
-
-
-def _report(summary: dict, as_json: bool) -> None:
-    if as_json:
-        _emit_json(summary)
-    else:
-        checks = summary.get("checks", [])
-        n_ok = sum(c["passed"] for c in checks)
-        click.echo(f"{summary['experiment']}: {summary['status']}"
-                   + (f" ({summary['reason']})" if summary.get("reason") else "")
-                   + f"; checks {n_ok}/{len(checks)} passed; wall {summary.get('wall_s', 0):.1f} s")
-        for c in checks:
-            click.echo(f"  [{'ok' if c['passed'] else 'FAIL'}] {c['name']} = {c['value']:.4g} (limit {c['op']} {c['limit']:g})")
-        click.echo(f"record: {summary['record']}")
-        for f in summary.get("figures", []):
-            click.echo(f"figure: {f}")
-    if summary.get("status") != "completed":
-        sys.exit(2 if summary.get("status") == "aborted" else 130)
+_common_run_options = common_run_options
+_Progress = Progress
+_progress_factory = progress_factory
+_run = execute_run
+_report = report_run
 
 
 @cli.group()
@@ -166,7 +106,7 @@ def run():
     """Run an experiment of the paper (see `pncli run EXPERIMENT --help`)."""
 
 
-@run.command("step-response")
+@run.command("step-response", short_help="Fig. 8: positioning step responses against Eq. 1.")
 @click.option("--axis", default=None, help="Run one axis only: x, y, z, roll, pitch or yaw.")
 @_common_run_options
 def run_step_response(axis, as_json, **kw):
@@ -183,7 +123,7 @@ def run_step_response(axis, as_json, **kw):
     _report(_run("step-response", as_json, overrides, **kw), as_json)
 
 
-@run.command("compliance-display")
+@run.command("compliance-display", short_help="Fig. 10: the compliance display (contact point, force, K_d).")
 @click.option("--kd", type=float, default=None, help="Desired stiffness K_d, N/mm (paper: 5 and 2).")
 @click.option("--alpha", type=float, default=None, help="Contact point alpha, deg (paper: -120).")
 @click.option("--beta", type=float, default=None, help="Contact point beta, deg, 0 < beta <= 90 (paper: 60).")
@@ -198,7 +138,7 @@ def run_compliance_display(kd, alpha, beta, as_json, **kw):
     _report(_run("compliance-display", as_json, overrides, **kw), as_json)
 
 
-@run.command("compliance-frequency")
+@run.command("compliance-frequency", short_help="Fig. 7: |R| of Eq. 12.b, model and measured.")
 @_common_run_options
 def run_compliance_frequency(as_json, **kw):
     """Fig. 7: |R| of Eq. 12.b normalised by its static gain, model beside measurement."""
@@ -215,16 +155,19 @@ def run_open_loop(as_json, **kw):
 @run.command("all")
 @_common_run_options
 def run_all(as_json, **kw):
-    """Every experiment in order; report.md in its own run folder."""
+    """Every experiment in order, then the two sweeps; report.md in its own run folder.
+
+    identify runs first and saves the calibration that force-estimation, the compliance
+    display (K_d = 5 and 2 N/mm) and compliance-frequency then use.
+    """
     from pncli.experiments.report import run_all as _run_all
-    combined = _run_all(lambda name, out: _run(name, True if as_json else False, out=out,
-                                               **{k: v for k, v in kw.items() if k != "out"}),
-                        Path(kw["out"]) if kw.get("out") else None)
+    combined = _run_all(kw, as_json)
     if as_json:
         _emit_json(combined)
     else:
         n = sum(c["passed"] for c in combined["checks"])
-        click.echo(f"run all: {n}/{len(combined['checks'])} checks passed; report: {combined['report']}")
+        click.echo(f"run all: {n}/{len(combined['checks'])} checks passed in {combined['wall_s']:.0f} s; "
+                   f"report: {combined['report']}")
     if not all(c["passed"] for c in combined["checks"]):
         sys.exit(1)
 
@@ -242,8 +185,9 @@ def run_all(as_json, **kw):
               "an interrupted sweep started again with the same --out skips the points already done.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--config", type=click.Path(), default=None, help="Experiment file.")
+@click.option("--calibration", type=click.Path(), default=None, help="Calibration from `pncli identify --save`.")
 @click.option("--json", "as_json", is_flag=True, help="Print the table as JSON records.")
-def sweep(experiment, grids, scheduler, workers, out, seed, config, as_json):
+def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration, as_json):
     """Run EXPERIMENT over a grid of parameters, each point with its own record.
 
     EXPERIMENT is an experiment name, or a sweep plan file (experiments/sweep-*.toml with
@@ -275,7 +219,7 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, as_json):
     bar = None if as_json else _Progress(n, f"{'sweep ' + experiment:>18s}")
     try:
         res = run_sweep(experiment, grid, Path(out), scheduler=scheduler, workers=workers, seed=seed,
-                        config=config, progress=bar.update if bar else None)
+                        config=config, progress=bar.update if bar else None, calibration=calibration)
     finally:
         if bar:
             bar.close()
@@ -354,6 +298,12 @@ def _register_optional():
         from pncli.recorder.cli import COMMANDS
         for c in COMMANDS:
             cli.add_command(c)
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        from pncli.estimation.cli import identify, run_force_estimation
+        cli.add_command(identify)
+        run.add_command(run_force_estimation)
     except ImportError:  # pragma: no cover
         pass
     try:

@@ -84,6 +84,12 @@ class ComplianceDisplay(Experiment):
     def validate(self, ctx) -> None:
         p = self.p
         import dataclasses
+        from pncli.estimation.calibration import load_calibration, model_calibration
+        if ctx.opts.calibration:
+            self._cal = load_calibration(ctx.opts.calibration, ctx.geometry, ctx.cp)
+        else:  # Eq. 17 fitted to Eq. 4 of the controller (no identification): the paper's design values
+            self._cal = model_calibration(ctx.cp, ctx.geometry, 0.2, 2.0, 0.005)
+        ctx.calibration = self._cal.to_dict()
         if len(p.wn_rad_per_s) != 6 or len(p.zeta) != 6:
             raise PncliError(f"{self.file.path}: 'parameters.wn_rad_per_s' and 'parameters.zeta' need 6 entries")
         ctx.cp = dataclasses.replace(ctx.cp, wn_rad_per_s=tuple(p.wn_rad_per_s), zeta=tuple(p.zeta))
@@ -110,13 +116,12 @@ class ComplianceDisplay(Experiment):
         s = ctx.session
         first = s.first()
         lift = lift_reference(ctx.geometry.forward(first.rod_m).h, p.lift_s)
-        cal = ctx.calibration or {}
-        from pncli.compliance.provisional_eq3 import Eq3Estimator
+        from pncli.estimation.link_force import Eq17Filter
         cp = ctx.cp
-        K_i = cal.get("K_i", cp.b_n_N_s_per_m / (cp.T_q_s + cp.T_p_s))
-        T_2 = cal.get("T_2", cp.T_q_s)
-        T_1 = cal.get("T_1", cp.T_q_s * cp.T_p_s / (cp.T_q_s + cp.T_p_s))
-        est = ContactEstimator(ctx.geometry, Eq3Estimator(K_i, T_2, T_1, cp.period_s), p.threshold_N)
+        cal = self._cal
+        eq3 = Eq17Filter(cal.K_i, cal.T2_s, cal.T1_s, cp.period_s)   # Eq. 3 with the calibration's Eq. 17
+        est = ContactEstimator(ctx.geometry, lambda sample, out: eq3.step(out.sl_d_m_per_s - out.sl_m_per_s),
+                               p.threshold_N)
         s.estimator = est
         alpha, beta = math.radians(p.alpha_deg), math.radians(p.beta_deg)
         shell_r = ctx.rig.platform.shell_radius_m
@@ -163,7 +168,6 @@ class ComplianceDisplay(Experiment):
         s.run(int(round(p.tare_s / cp.period_s)), ref)
         est.end_tare()
         ctl.set_compliance(compliance_matrix(self._K(math.pi / 2)))
-        ctx.backend_plant_finger = None
         plant = getattr(ctx.backend, "plant", None)
         if plant is not None:   # on the simulator the finger is part of the plant; on a rig it is a person
             plant.set_finger(FingerContact(alpha, beta, push_profile(p, self.t_push + (first.t_s or 0.0))))

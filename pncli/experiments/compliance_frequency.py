@@ -57,6 +57,10 @@ class ComplianceFrequency(Experiment):
         if len(p.wn_rad_per_s) != 6 or len(p.zeta) != 6:
             raise PncliError(f"{self.file.path}: 'parameters.wn_rad_per_s' and 'parameters.zeta' need 6 entries")
         ctx.cp = dataclasses.replace(ctx.cp, wn_rad_per_s=tuple(p.wn_rad_per_s), zeta=tuple(p.zeta))
+        from pncli.estimation.calibration import load_calibration, model_calibration
+        cal = (load_calibration(ctx.opts.calibration, ctx.geometry, ctx.cp) if ctx.opts.calibration
+               else model_calibration(ctx.cp, ctx.geometry, 0.2, 2.0, 0.005))
+        ctx.calibration = cal.to_dict()
         for a in p.axes:
             if a not in _DIRS:
                 raise PncliError(f"unknown axis {a!r}; allowed: x, y, z")
@@ -151,7 +155,7 @@ class ComplianceFrequency(Experiment):
         cal = reader.metadata.get("calibration") or {}
         cp = reader.metadata.get("controller", {})
         Tq, Tp, bn = cp["T_q_s"], cp["T_p_s"], cp["b_n_N_s_per_m"]
-        imp = (cal.get("K_i", bn / (Tq + Tp)), cal.get("T_2", Tq), cal.get("T_1", Tq * Tp / (Tq + Tp)))
+        imp = (cal.get("K_i", bn / (Tq + Tp)), cal.get("T2_s", Tq), cal.get("T1_s", Tq * Tp / (Tq + Tp)))
         jtj = np.asarray(reader.metadata["geometry"].get("jtj_diag", [0.955, 0.955, 4.09]), float)
         K = self._K()
         wn = cp["wn_rad_per_s"]

@@ -29,8 +29,7 @@ from pncli.config.schema import param
 from pncli.errors import PncliError
 from pncli.estimation.calibration import LINKS, controller_fingerprint, geometry_fingerprint
 from pncli.estimation.frf import design_multisine, h1_periodic
-from pncli.estimation.impedance import (PAPER_K_I, PAPER_T2_S, eq4_analytic, eq4_impedance, eq17_impedance,
-                                        fit_eq17)
+from pncli.estimation.impedance import PAPER_K_I, PAPER_T2_S, eq4_analytic, eq4_impedance, fit_eq17
 from pncli.estimation.link_force import link_velocity_error
 from pncli.experiments.base import Check, Experiment
 from pncli.experiments.phases import lift_reference
@@ -250,7 +249,3 @@ class Identify(Experiment):
         r = self.identify(reader)
         return [plot_fig9a(r, Path(out_dir), reader.metadata.get("run", {}), self.p)]
 
-
-def eq17_paper(freqs_hz, T1_s):
-    """The paper's Eq. 17 (K_i = 4.6e2, T_2 = 0.047 s) with ``T1_s``."""
-    return eq17_impedance(freqs_hz, PAPER_K_I, PAPER_T2_S, T1_s)

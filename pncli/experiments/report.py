@@ -45,12 +45,75 @@ def _geometry_rows(rig_path=None) -> tuple[list[str], list[dict]]:
     return rows, checks
 
 
+def _fmt(v, spec=".3g"):
+    return "—" if v is None else format(v, spec)
+
+
+def _check_cell(s, names) -> str:
+    cs = [c for c in s["checks"] if c["name"] in names]
+    if not cs:
+        return "reported (not checked)"
+    return ("pass" if all(c["passed"] for c in cs) else "FAIL") + " (" + ", ".join(
+        f"{c['op']} {c['limit']:g}" for c in cs) + ")"
+
+
+def sweep_rows(sweeps) -> list[str]:
+    rows = []
+    for sw in sweeps:
+        t = sw["table"]
+        ok = t[t["status"] == "completed"]
+        if sw["plan"].startswith("sweep-contact"):
+            rows.append(f"| \"any other contact point\" (K_d = 5 N/mm): worst α / β error over {len(t)} points "
+                        f"({len(ok)} completed) | \"almost the same\" | {ok['alpha_err_deg'].max():.2f}° / "
+                        f"{ok['beta_err_deg'].max():.2f}°; force error ≤ {ok['force_rms_err_pct'].max():.1f} % | — | "
+                        "reported (sweep) |")
+        elif sw["plan"].startswith("sweep-kd"):
+            for _, r in ok.iterrows():
+                rows.append(f"| K_d = {r['kd_N_per_mm']:g} N/mm: force error / loading stiffness / hold stiffness | "
+                            f"K_d = 2 \"gets worse\" | {r['force_rms_err_pct']:.1f} % / "
+                            f"{r['displayed_stiffness_N_per_mm']:.2f} / {r['hold_stiffness_N_per_mm']:.2f} N/mm | "
+                            f"{r['stiffness_err_pct']:.0f} % (loading) | reported (sweep) |")
+            for _, r in t[t["status"] != "completed"].iterrows():
+                rows.append(f"| K_d = {r['kd_N_per_mm']:g} N/mm | | {r['status']}: {r['reason']} | — | reported |")
+    return rows
+
+
 def report_rows(summaries: list[dict]) -> list[str]:
     """Rows of the paper-vs-pncli table for the experiments' summaries."""
     rows = []
     for s in summaries:
+        m = s.get("metrics", {})
+        if s["experiment"] == "identify" and m:
+            rows.append(f"| Eq. 17 K_i (identified, fitted 0.2-10 Hz) | 460 N/m | {_fmt(m.get('K_i'))} N/m | "
+                        f"model (Eq. 4) {_fmt(m.get('K_i_model'))} | {_check_cell(s, ('K_i_fit_vs_model_pct',))} |")
+            rows.append(f"| Eq. 17 T_2 (identified) | 0.047 s | {_fmt(m.get('T2'))} s | model {_fmt(m.get('T2_model'))} s | "
+                        f"{_check_cell(s, ('T2_fit_vs_model_pct',))} |")
+            rows.append(f"| Eq. 4 from the controller: K_i, T_2 | 460 N/m, 0.047 s | {_fmt(m.get('K_i_model'))} N/m, "
+                        f"{_fmt(m.get('T2_model'))} s | — | reported |")
+        if s["experiment"] == "force-estimation" and m:
+            for seg in ("push", "sine"):
+                mm = m.get(seg, {})
+                rows.append(f"| Fig. 9(b) force on a link, {seg}: RMS error / lag | \"agrees approximately\" | "
+                            f"{_fmt(mm.get('rms_err_pct_of_peak'), '.1f')} % of peak / {_fmt(mm.get('lag_ms'), '.0f')} ms "
+                            f"| — | {_check_cell(s, (seg + '.rms_err_pct_of_peak',))} |")
+        if s["experiment"] == "compliance-display" and m:
+            claim = '"almost satisfactory"' if m["kd"] >= 5 else '"gets worse"'
+            verdict = ("pass" if all(c["passed"] for c in s["checks"]) else "FAIL") if s["checks"] \
+                else "reported (not checked)"
+            rows.append(f"| Fig. 10 K_d = {m['kd']:g} N/mm: α / β error, force error, displayed stiffness "
+                        f"(loading / hold) | {claim} | {m['alpha_err_deg']:.2f}° / {m['beta_err_deg']:.2f}°, "
+                        f"{m['force_rms_err_pct']:.1f} %, {m['displayed_stiffness_N_per_mm']:.2f} / "
+                        f"{m['hold_stiffness_N_per_mm']:.2f} N/mm | stiffness {m['stiffness_err_pct']:.0f} % "
+                        f"(loading) | {verdict} |")
+        if s["experiment"] == "compliance-frequency" and m:
+            rows.append(f"| Fig. 7: x, y, z curves of R coincide (Eq. 13) | \"equivalent except the static gain\" | "
+                        f"model spread {m['model_xyz_spread_db']:.2f} dB; measured vs model ≤ "
+                        f"{max(v['max_abs_err_db'] for k, v in m.items() if isinstance(v, dict)):.1f} dB | — | "
+                        f"{'pass' if all(c['passed'] for c in s['checks']) else 'FAIL'} |")
         if s["experiment"] == "step-response":
             for ax, m in s["metrics"].items():
+                if not isinstance(m, dict):
+                    continue
                 ok = all(c["passed"] for c in s["checks"] if c["name"].startswith(ax + "."))
                 rows.append(f"| Fig. 8 step response {ax}: RMS deviation from Eq. 1 / steady-state error / "
                             f"largest cross-coupling | \"almost the same as the model\" | {m['rms_dev_pct']:.2f} / "
@@ -59,33 +122,84 @@ def report_rows(summaries: list[dict]) -> list[str]:
     return rows
 
 
-def run_all(run_one, out: Path | None = None) -> dict:
-    """Run :data:`RUN_ALL_ORDER` with ``run_one(name, out_dir) -> summary``; write report.md."""
+def run_all(kw: dict, as_json: bool) -> dict:
+    """Run :data:`RUN_ALL_ORDER` then :data:`RUN_ALL_SWEEPS` with the common run options ``kw``.
+
+    identify's calibration (saved to ``<run folder>/calibration.toml``) is passed to every
+    later run that estimates forces.  Writes ``report.md`` and ``summary.json``.
+    """
+    import time
+    from pncli.cli_common import execute_run
+    from pncli.estimation.cli import save_from_summary
+    from pncli.experiments.base import experiments_dir
+    from pncli.experiments.registry import RUN_ALL_SWEEPS
+    from pncli.sweep import Grid, parse_grid_arg, resolve_name, run_sweep
+    from pncli.sweep.grid import load_plan
+    from pncli.experiments.registry import get_experiment
+    t0 = time.perf_counter()
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    root = Path(out) if out else Path("logs") / f"{stamp}-all"
+    root = Path(kw["out"]) if kw.get("out") else Path("logs") / f"{stamp}-all"
     root.mkdir(parents=True, exist_ok=True)
-    summaries = [run_one(name, root / name) for name in RUN_ALL_ORDER]
+    cal_path = root / "calibration.toml"
+    summaries = []
+    for label, name, overrides, uses_cal in RUN_ALL_ORDER:
+        args = dict(kw, out=root / label, calibration=str(cal_path) if uses_cal and cal_path.is_file() else
+                    kw.get("calibration"))
+        try:
+            s = execute_run(name, True if as_json else False, dict(overrides), **args)
+        except SystemExit:  # pragma: no cover - execute_run does not exit; report_run does
+            raise
+        s["label"] = label
+        summaries.append(s)
+        if name == "identify" and s["status"] == "completed":
+            thr = float(s.get("coherence_threshold", 0.9))
+            try:
+                save_from_summary(s, cal_path, thr)
+            except Exception as exc:  # noqa: BLE001 - the report says so
+                s.setdefault("notes", []).append(f"calibration not saved: {exc}")
+    sweeps = []
+    for plan in RUN_ALL_SWEEPS:
+        exp, grids = load_plan(experiments_dir() / plan)
+        cls = get_experiment(exp)
+        axes = {}
+        for g in grids:
+            n, v = parse_grid_arg(g)
+            axes[resolve_name(n, cls.Params)] = v
+        res = run_sweep(exp, Grid(axes), root / Path(plan).stem, calibration=str(cal_path) if cal_path.is_file() else None)
+        sweeps.append({"plan": plan, "experiment": exp, "grid": axes, "parquet": str(res.parquet),
+                       "figure": str(res.figure) if res.figure else None, "table": res.table})
     g_rows, g_checks = _geometry_rows()
-    checks = g_checks + [dict(c, name=f"{s['experiment']}.{c['name']}") for s in summaries for c in s["checks"]]
+    checks = g_checks + [dict(c, name=f"{s['label']}.{c['name']}") for s in summaries for c in s["checks"]]
+    wall = time.perf_counter() - t0
     lines = ["# pncli: the paper's experiments", "",
-             f"Run {stamp}; backend {summaries[0]['backend'] if summaries else '?'}. Every figure below was drawn "
+             f"Run {stamp}; backend {kw.get('backend', 'sim')}; {wall:.0f} s wall. Every figure below was drawn "
              "from its run's MCAP record (`pncli plot LOG` redraws it).", "",
              f"Checks: {sum(c['passed'] for c in checks)} of {len(checks)} passed.", "",
              "| quantity | paper | pncli | difference | check |", "|---|---|---|---|---|"]
-    lines += g_rows + report_rows(summaries)
+    lines += g_rows + report_rows(summaries) + sweep_rows(sweeps)
     lines.append("")
     for s in summaries:
-        lines.append(f"## {s['experiment']} ({s['status']}, {s.get('wall_s', 0):.1f} s wall)")
+        lines.append(f"## {s['label']} ({s['status']}, {s.get('wall_s', 0):.1f} s wall)")
         lines.append("")
-        lines.append(f"Record: `{s['record']}`")
+        if s.get("reason"):
+            lines += [f"Reason: {s['reason']}", ""]
+        lines.append(f"Record: `{s.get('record', '')}`")
         lines.append("")
         for f in s.get("figures", []):
-            fp = Path(f).resolve()
-            rel = fp.relative_to(root.resolve()) if fp.is_relative_to(root.resolve()) else fp
-            lines.append(f"![{fp.stem}]({rel})")
-            lines.append("")
+            lines += [f"![{Path(f).stem}]({_rel(f, root)})", ""]
+    for sw in sweeps:
+        lines += [f"## sweep {sw['plan']} ({sw['experiment']})", "", f"Table: `{sw['parquet']}`", ""]
+        if sw["figure"]:
+            lines += [f"![sweep]({_rel(sw['figure'], root)})", ""]
     report = root / "report.md"
     report.write_text("\n".join(lines) + "\n")
-    combined = {"experiments": summaries, "checks": checks, "report": str(report), "log": str(root)}
-    (root / "summary.json").write_text(json.dumps(combined, indent=2) + "\n")
-    return combined
+    combined = {"experiments": summaries, "checks": checks, "report": str(report), "log": str(root),
+                "wall_s": round(wall, 1),
+                "sweeps": [{k: v for k, v in sw.items() if k != "table"} for sw in sweeps]}
+    (root / "summary.json").write_text(json.dumps(combined, indent=2, default=str) + "\n")
+    return json.loads(json.dumps(combined, default=str))
+
+
+def _rel(f, root: Path):
+    fp = Path(f).resolve()
+    return fp.relative_to(root.resolve()) if fp.is_relative_to(root.resolve()) else fp

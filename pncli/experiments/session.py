@@ -68,6 +68,8 @@ class Session:
         for _ in range(n_ticks):
             s = self.sample
             t = s.t_s - self.t0_s
+            if not np.all(np.isfinite(s.rod_m)) or not np.all(np.isfinite(s.pressure_Pa)):
+                raise RunAborted(f"non-finite sensor reading at t = {t:.2f} s: valves vented")
             if np.any(s.rod_m < -self.stroke_guard_m) or np.any(s.rod_m > self.stroke_m + self.stroke_guard_m):
                 raise RunAborted(f"rod reading outside the stroke at t = {t:.2f} s: valves vented")
             c0 = time.perf_counter()

@@ -199,12 +199,24 @@ def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
 
     The physics is that of :func:`chamber_rates` and :func:`iso6358_flow` per chamber,
     with :func:`pncli.kinematics._kernels.leg_vectors` and ``twist_jacobian`` for the
-    legs, written out here for speed: one sine and cosine per angle (shared by the
-    rotation and the roll-pitch-yaw rates), one reciprocal per leg length, the port
-    constants computed once per call, and no ``exp`` where the Stribeck term is below
-    1e-26 of the friction level.
+    legs; see :func:`_rhs_body` for how it is written for speed.
     """
-    L, n, r, Jt, R, Mm, W, f_leg, Lm, yv, acc = ws
+    return _rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws)
+
+
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
+def _rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
+    """The body of :func:`rhs`, inlined (numba IR) into each integrator's single call site.
+
+    Inlining matters: an ordinary call costs about as much as the body itself (the
+    reference counts of its ~20 array arguments).  Written for speed: one sine and
+    cosine per angle (shared by the rotation and the roll-pitch-yaw rates), one
+    reciprocal per leg length, the port constants computed once per call, no ``exp``
+    where the Stribeck term is below 1e-26 of the friction level, and an unrolled
+    square-root-free LDL^T solve of the 6x6 mass matrix.  The inlined copy takes the
+    floating-point flags of the caller.
+    """
+    Jt, W, f_leg, acc = ws[3], ws[6], ws[7], ws[10]
     # rotation R = Rz(psi) Ry(theta) Rx(phi) (as rot_rpy_into)
     cf, sf = np.cos(x[3]), np.sin(x[3])
     ct, st = np.cos(x[4]), np.sin(x[4])
@@ -245,6 +257,8 @@ def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     klam_e = np.sqrt(1.0 - xe * xe) * inv_1mrl
     crho_s = prm[I_CS] * RHO0
     crho_e = prm[I_CE] * RHO0
+    inv_ps = 1.0 / ps
+    inv_pa = 1.0 / pa
     qc_supply = crho_s * ps * np.sqrt(T0 / Ts)   # supply -> chamber, choked
     qc_atm = crho_e * pa * np.sqrt(T0 / Ts)      # atmosphere -> chamber, choked
     hA = prm[I_HT] * prm[I_WALLA]
@@ -276,23 +290,25 @@ def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
         V = vdead + A * l
         if V < vmin:
             V = vmin
-        p = m_air * R_GAS * T / V
-        # chamber: mass and energy balance (as chamber_rates)
+        mR_V = m_air * R_GAS / V
+        p = mR_V * T
+        # chamber: mass and energy balance (as chamber_rates); flow out of the chamber is
+        # choked at C rho0 p sqrt(T0 / T) = C rho0 (m R / V) sqrt(T0 T)
         if valve[i] > 0:
             if ps >= p:
-                q = _orifice(ps, p / ps, qc_supply, bs, inv_1mbs, klam_s, r_lam)
+                q = _orifice(ps, p * inv_ps, qc_supply, bs, inv_1mbs, klam_s, r_lam)
                 Tq = Ts
             else:
-                q = -_orifice(p, ps / p, crho_s * p * np.sqrt(T0 / T), bs, inv_1mbs, klam_s, r_lam)
+                q = -_orifice(p, ps / p, crho_s * mR_V * np.sqrt(T0 * T), bs, inv_1mbs, klam_s, r_lam)
                 Tq = T
             q_in = q
             q_out = 0.0
         else:
             if p >= pa:
-                q = -_orifice(p, pa / p, crho_e * p * np.sqrt(T0 / T), be, inv_1mbe, klam_e, r_lam)
+                q = -_orifice(p, pa / p, crho_e * mR_V * np.sqrt(T0 * T), be, inv_1mbe, klam_e, r_lam)
                 Tq = T
             else:
-                q = _orifice(pa, p / pa, qc_atm, be, inv_1mbe, klam_e, r_lam)
+                q = _orifice(pa, p * inv_pa, qc_atm, be, inv_1mbe, klam_e, r_lam)
                 Tq = Ts
             q_in = 0.0
             q_out = -q
@@ -630,38 +646,30 @@ def schedule_period(duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_
     return nseg
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
-def _rk4(x, dt, valve, fp0, fp1, fl0, fl1, tau0, Tp, prm, base, plat, L0, fing, k1, k2, k3, k4, xt, fl, ws):
-    """One classic RK4 step of ``dt`` from ``tau0`` (s into the period); ``fl`` (6,) scratch."""
+# -- integrators ----------------------------------------------------------------------
+#
+# Each integrator calls the right-hand side at one call site only, so that the body
+# (_rhs_body, ~300 lines) is inlined once.  Their floating-point flags allow
+# reassociation and contraction but keep NaN and Inf semantics (the step-size
+# control must see a NaN error estimate as a rejection).
+
+_FLAGS = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+
+@njit(cache=True, fastmath=_FLAGS, error_model="numpy", inline="always")
+def _eval(x, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, out, fl, ws):
+    """:func:`rhs` at ``tau`` s into the period (push and link forces linear over the period)."""
+    a = tau / Tp
+    for i in range(6):
+        fl[i] = fl0[i] + (fl1[i] - fl0[i]) * a
+    _rhs_body(x, valve, fp0 + (fp1 - fp0) * a, fl, prm, base, plat, L0, fing, out, ws)
+
+
+@njit(cache=True, fastmath=_FLAGS, error_model="numpy")
+def _rk4_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
+                max_step, open_time, K, xt, fl, valve, ws):
     n = x.shape[0]
-    a0 = tau0 / Tp
-    a1 = (tau0 + 0.5 * dt) / Tp
-    a2 = (tau0 + dt) / Tp
-    hdt = 0.5 * dt
-    for i in range(6):
-        fl[i] = fl0[i] + (fl1[i] - fl0[i]) * a0
-    rhs(x, valve, fp0 + (fp1 - fp0) * a0, fl, prm, base, plat, L0, fing, k1, ws)
-    for j in range(n):
-        xt[j] = x[j] + hdt * k1[j]
-    for i in range(6):
-        fl[i] = fl0[i] + (fl1[i] - fl0[i]) * a1
-    rhs(xt, valve, fp0 + (fp1 - fp0) * a1, fl, prm, base, plat, L0, fing, k2, ws)
-    for j in range(n):
-        xt[j] = x[j] + hdt * k2[j]
-    rhs(xt, valve, fp0 + (fp1 - fp0) * a1, fl, prm, base, plat, L0, fing, k3, ws)
-    for j in range(n):
-        xt[j] = x[j] + dt * k3[j]
-    for i in range(6):
-        fl[i] = fl0[i] + (fl1[i] - fl0[i]) * a2
-    rhs(xt, valve, fp0 + (fp1 - fp0) * a2, fl, prm, base, plat, L0, fing, k4, ws)
-    c = dt / 6.0
-    for j in range(n):
-        x[j] += c * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-
-
-@njit(cache=True)
-def _advance(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
-             max_step, open_time, k1, k2, k3, k4, xt, fl, valve, ws):
+    k1, k2, k3, k4 = K[0], K[1], K[2], K[3]
     steps = 0
     for i in range(6):
         open_time[i] = 0.0
@@ -678,8 +686,25 @@ def _advance(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0,
             if valve[i] > 0:
                 open_time[i] += span
         for j in range(m):
-            _rk4(x, dt, valve, fp0, fp1, fl0, fl1, t_a + j * dt, Tp, prm, base, plat, L0, fing,
-                 k1, k2, k3, k4, xt, fl, ws)
+            tau0 = t_a + j * dt
+            for st in range(4):
+                if st == 0:
+                    for q in range(n):
+                        xt[q] = x[q]
+                    tau = tau0
+                elif st == 3:
+                    for q in range(n):
+                        xt[q] = x[q] + dt * k3[q]
+                    tau = tau0 + dt
+                else:
+                    kp = K[st - 1]
+                    for q in range(n):
+                        xt[q] = x[q] + 0.5 * dt * kp[q]
+                    tau = tau0 + 0.5 * dt
+                _eval(xt, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, K[st], fl, ws)
+            c = dt / 6.0
+            for q in range(n):
+                x[q] += c * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
             steps += 1
     return steps
 
@@ -687,26 +712,33 @@ def _advance(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0,
 @njit(cache=True)
 def advance_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
                    max_step, open_time):
-    """Integrate ``x`` over one PWM period, segment by segment, with RK4 steps.
+    """Integrate ``x`` over one PWM period, segment by segment, with fixed-step RK4.
 
     Each segment (constant valve state) is cut into ``ceil(len / max_step)`` equal
     steps.  ``open_time`` (6,) receives the time each valve spent open to supply.
     Finger push and link forces vary linearly across the period (``fp0 -> fp1``,
     ``fl0 -> fl1``).  Returns the number of RK4 steps taken.
+
+    The simulator's integrator until version 0.1; kept for comparison
+    (docs/simulator-performance.md).  :func:`dp54_period` replaced it.
     """
     n = x.shape[0]
     ws = (np.empty(6), np.empty((6, 3)), np.empty((6, 3)), np.empty((6, 6)), np.empty((3, 3)),
           np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((6, 6)), np.empty(6), np.empty(6))
-    return _advance(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
-                    max_step, open_time, np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-                    np.empty(n), np.empty(6), np.empty(6, dtype=np.int64), ws)
+    return _rk4_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
+                       max_step, open_time, np.empty((4, n)), np.empty(n), np.empty(6),
+                       np.empty(6, dtype=np.int64), ws)
 
 
 # -- error-controlled integrator: Dormand-Prince 5(4) ----------------------------------
 
 #: Relative tolerance of the Dormand-Prince 5(4) integrator (docs/simulator-performance.md).
-RTOL = 3e-6
-#: Typical magnitude of each state; the absolute tolerance is ``RTOL * STATE_SCALE``.
+RTOL = 2e-6
+#: Typical magnitude of each state; the absolute tolerance is ``RTOL * STATE_SCALE``.  The
+#: bristle scale is ten times its Coulomb-level deflection so that its tolerance in force
+#: terms (s0 * atol ~ 1e-5 N) matches that of the chamber masses (about 3e-5 N of
+#: pressure force); at 2e-5 m it alone set the step, for 30 % more evaluations and no
+#: measurable gain in pose accuracy.
 STATE_SCALE = np.concatenate((
     np.full(3, 1e-2),    # position, m
     np.full(3, 1e-1),    # angles, rad
@@ -714,7 +746,7 @@ STATE_SCALE = np.concatenate((
     np.full(3, 1.0),     # angular velocity, rad/s
     np.full(6, 5e-9),    # air mass, kg
     np.full(6, 300.0),   # temperature, K
-    np.full(6, 2e-5),    # bristle deflection, m
+    np.full(6, 2e-4),    # bristle deflection, m
     np.array([1e-3, 1e-1]),   # finger position (m) and velocity (m/s)
     np.full(12, 1e-8),   # cumulative port masses, kg
 ))
@@ -740,16 +772,7 @@ _ALPHA = 0.2 - 0.75 * _BETA
 _FAC_MIN, _FAC_MAX = 0.2, 5.0
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
-def _eval(x, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, out, fl, ws):
-    """:func:`rhs` at ``tau`` s into the period (push and link forces linear over the period)."""
-    a = tau / Tp
-    for i in range(6):
-        fl[i] = fl0[i] + (fl1[i] - fl0[i]) * a
-    rhs(x, valve, fp0 + (fp1 - fp0) * a, fl, prm, base, plat, L0, fing, out, ws)
-
-
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, fastmath=_FLAGS, error_model="numpy")
 def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
                 max_step, rtol, atol, open_time, wk, fl, valve, ws, stats):
     """Integrate ``x`` over one PWM period with the error-controlled Dormand-Prince 5(4) pair.
@@ -757,16 +780,18 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
     Segment by segment (constant valve state, boundaries ``seg_t``), so that no step
     straddles a valve switching instant; inside a segment the step follows the local
     error estimate (RMS over the states of ``err_i / (atol_i + rtol max(|x_i|, |x_new_i|))``
-    <= 1) with PI step-size control.  The step restarts at ``min(FIRST_STEP_S, max_step)``
-    every period, so the result depends on the state and the period's inputs only.
+    <= 1) with PI step-size control, at most ``max_step``.  The step restarts at
+    ``min(FIRST_STEP_S, max_step)`` every period, so the result depends on the state and
+    the period's inputs only.  Finger push and link forces vary linearly across the
+    period (``fp0 -> fp1``, ``fl0 -> fl1``).
 
     ``wk`` (9, n) scratch, ``fl`` (6,) scratch, ``valve`` (6,) int scratch, ``ws`` the
     :func:`make_workspace` tuple.  ``stats`` (3,) int accumulates accepted steps,
-    rejected steps and right-hand-side evaluations.  ``open_time`` as in
-    :func:`advance_period`.  Returns the number of accepted steps.
+    rejected steps and right-hand-side evaluations.  ``open_time`` (6,) receives the
+    time each valve spent open to supply.  Returns the number of accepted steps.
     """
     n = x.shape[0]
-    k1, k2, k3, k4, k5, k6, k7, xt, xn = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5], wk[6], wk[7], wk[8]
+    k1, k2, k3, k4, k5, k6, k7, xt = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5], wk[6], wk[7]
     for i in range(6):
         open_time[i] = 0.0
     h = FIRST_STEP_S
@@ -781,8 +806,7 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
             valve[i] = seg_v[s, i]
             if valve[i] > 0:
                 open_time[i] += tb - t
-        _eval(x, t, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k1, fl, ws)
-        stats[2] += 1
+        have_k1 = False      # new valve state: the first stage of the last step is stale
         rejected = False
         while tb - t > 1e-13:
             rest = tb - t
@@ -791,31 +815,49 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
             if 1.01 * hs >= rest:
                 hs = rest
                 truncated = True
-            for j in range(n):
-                xt[j] = x[j] + hs * _A21 * k1[j]
-            _eval(xt, t + _C2 * hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k2, fl, ws)
-            for j in range(n):
-                xt[j] = x[j] + hs * (_A31 * k1[j] + _A32 * k2[j])
-            _eval(xt, t + _C3 * hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k3, fl, ws)
-            for j in range(n):
-                xt[j] = x[j] + hs * (_A41 * k1[j] + _A42 * k2[j] + _A43 * k3[j])
-            _eval(xt, t + _C4 * hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k4, fl, ws)
-            for j in range(n):
-                xt[j] = x[j] + hs * (_A51 * k1[j] + _A52 * k2[j] + _A53 * k3[j] + _A54 * k4[j])
-            _eval(xt, t + _C5 * hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k5, fl, ws)
-            for j in range(n):
-                xt[j] = x[j] + hs * (_A61 * k1[j] + _A62 * k2[j] + _A63 * k3[j] + _A64 * k4[j]
-                                     + _A65 * k5[j])
-            _eval(xt, t + hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k6, fl, ws)
-            for j in range(n):
-                xn[j] = x[j] + hs * (_B1 * k1[j] + _B3 * k3[j] + _B4 * k4[j] + _B5 * k5[j] + _B6 * k6[j])
-            _eval(xn, t + hs, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, k7, fl, ws)
-            stats[2] += 6
+            st = 1 if have_k1 else 0
+            while st < 7:
+                # the argument of stage st (one rhs call site below)
+                if st == 0:
+                    for j in range(n):
+                        xt[j] = x[j]
+                    tau = t
+                elif st == 1:
+                    for j in range(n):
+                        xt[j] = x[j] + hs * _A21 * k1[j]
+                    tau = t + _C2 * hs
+                elif st == 2:
+                    for j in range(n):
+                        xt[j] = x[j] + hs * (_A31 * k1[j] + _A32 * k2[j])
+                    tau = t + _C3 * hs
+                elif st == 3:
+                    for j in range(n):
+                        xt[j] = x[j] + hs * (_A41 * k1[j] + _A42 * k2[j] + _A43 * k3[j])
+                    tau = t + _C4 * hs
+                elif st == 4:
+                    for j in range(n):
+                        xt[j] = x[j] + hs * (_A51 * k1[j] + _A52 * k2[j] + _A53 * k3[j] + _A54 * k4[j])
+                    tau = t + _C5 * hs
+                elif st == 5:
+                    for j in range(n):
+                        xt[j] = x[j] + hs * (_A61 * k1[j] + _A62 * k2[j] + _A63 * k3[j] + _A64 * k4[j]
+                                             + _A65 * k5[j])
+                    tau = t + hs
+                else:
+                    # the 5th-order solution itself; its derivative is the next step's k1
+                    for j in range(n):
+                        xt[j] = x[j] + hs * (_B1 * k1[j] + _B3 * k3[j] + _B4 * k4[j] + _B5 * k5[j]
+                                             + _B6 * k6[j])
+                    tau = t + hs
+                _eval(xt, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, wk[st], fl, ws)
+                stats[2] += 1
+                st += 1
+            have_k1 = True
             acc = 0.0
             for j in range(n):
                 e = hs * (_E1 * k1[j] + _E3 * k3[j] + _E4 * k4[j] + _E5 * k5[j] + _E6 * k6[j]
                           + _E7 * k7[j])
-                sc = atol[j] + rtol * max(abs(x[j]), abs(xn[j]))
+                sc = atol[j] + rtol * max(abs(x[j]), abs(xt[j]))
                 q = e / sc
                 acc += q * q
             err = np.sqrt(acc / n)
@@ -823,7 +865,7 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
                 # accept; PI control of the next step
                 t = tb if truncated else t + hs
                 for j in range(n):
-                    x[j] = xn[j]
+                    x[j] = xt[j]
                     k1[j] = k7[j]
                 accepted += 1
                 stats[0] += 1
@@ -837,16 +879,13 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
                     fac = 1.0
                 rejected = False
                 err_old = err if err > 1e-4 else 1e-4
-                if truncated:
-                    if fac < 1.0:
-                        h = hs * fac
-                else:
+                if not truncated or fac < 1.0:
                     h = hs * fac
             else:
-                # reject (NaN included: a trial stage left the physical domain)
+                # reject (a NaN too: a trial stage left the physical domain); k1 stays valid
                 stats[1] += 1
                 rejected = True
-                fac = 0.2
+                fac = _FAC_MIN
                 if err == err:
                     fac = _SAFE * err ** -0.2
                     if fac < _FAC_MIN:

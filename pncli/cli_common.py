@@ -1,0 +1,91 @@
+"""What every ``pncli run`` command shares: its options, progress display and report.
+
+Used by :mod:`pncli.cli` and by the commands that sub-packages contribute
+(:mod:`pncli.estimation.cli`), so that each run command is the same contract.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import click
+
+__all__ = ["common_run_options", "Progress", "progress_factory", "execute_run", "report_run", "emit_json"]
+
+
+def emit_json(obj) -> None:
+    click.echo(json.dumps(obj, indent=2))
+
+
+def common_run_options(f):
+    """The options every ``pncli run`` accepts."""
+    opts = [
+        click.option("--backend", default="sim", show_default=True, metavar="sim|serial",
+                     help="Where to run: the simulated rig or a rig on a serial port."),
+        click.option("--port", default=None, help="Serial device path or socket://host:port (serial backend)."),
+        click.option("--seed", type=int, default=0, show_default=True, help="Seed of the simulator's sensor noise."),
+        click.option("--out", type=click.Path(), default=None, help="Run folder (default: logs/<time>-<experiment>)."),
+        click.option("--config", type=click.Path(), default=None,
+                     help="Experiment file (default: experiments/<experiment>.toml)."),
+        click.option("--rig", type=click.Path(), default=None, help="Rig parameter file."),
+        click.option("--controller", type=click.Path(), default=None, help="Controller parameter file."),
+        click.option("--calibration", type=click.Path(), default=None,
+                     help="Link impedance from `pncli identify --save` (default: Eq. 17 fitted to Eq. 4)."),
+        click.option("--sensor-calibration", type=click.Path(), default=None,
+                     help="Serial backend: counts -> SI calibration file."),
+        click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout (quiet)."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+class Progress:
+    """A click progress bar on stderr with ``update`` and ``close``."""
+
+    def __init__(self, total, label):
+        self._bar = click.progressbar(length=max(total, 1), label=label, file=sys.stderr, show_eta=True)
+        self._bar.__enter__()
+
+    def update(self, n):
+        self._bar.update(n)
+
+    def close(self):
+        self._bar.__exit__(None, None, None)
+
+
+def progress_factory(label):
+    return lambda total: Progress(total, label)
+
+
+def execute_run(name, as_json, overrides=None, **kw) -> dict:
+    """Run experiment ``name`` under the run contract with the common options ``kw``."""
+    from pncli.experiments.registry import get_experiment
+    from pncli.experiments.runner import RunOptions, run_experiment
+    cls = get_experiment(name)
+    opts = RunOptions(experiment=name, config=kw.get("config"), overrides=overrides or {},
+                      backend=kw.get("backend", "sim"), port=kw.get("port"), seed=kw.get("seed", 0),
+                      out=kw.get("out"), rig=kw.get("rig"), controller=kw.get("controller"),
+                      calibration=kw.get("calibration"), sensor_calibration=kw.get("sensor_calibration"),
+                      progress=not as_json)
+    return run_experiment(cls, opts, progress_factory(f"{name:>18s}"))
+
+
+def report_run(summary: dict, as_json: bool) -> None:
+    """Print a run's summary (table or JSON); exit non-zero if the run did not complete."""
+    if as_json:
+        emit_json(summary)
+    else:
+        checks = summary.get("checks", [])
+        n_ok = sum(c["passed"] for c in checks)
+        click.echo(f"{summary['experiment']}: {summary['status']}"
+                   + (f" ({summary['reason']})" if summary.get("reason") else "")
+                   + f"; checks {n_ok}/{len(checks)} passed; wall {summary.get('wall_s', 0):.1f} s")
+        for c in checks:
+            click.echo(f"  [{'ok' if c['passed'] else 'FAIL'}] {c['name']} = {c['value']:.4g} (limit {c['op']} {c['limit']:g})")
+        click.echo(f"record: {summary.get('record', '')}")
+        for f in summary.get("figures", []):
+            click.echo(f"figure: {f}")
+    if summary.get("status") != "completed":
+        sys.exit(2 if summary.get("status") == "aborted" else 130)
