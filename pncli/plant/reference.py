@@ -29,7 +29,8 @@ from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant import core
 from pncli.plant.params import RigParams
 
-__all__ = ["integrate_reference", "default_atol", "closed_loop_duties", "simulate_fast", "pose_errors"]
+__all__ = ["integrate_reference", "default_atol", "closed_loop_duties", "impact_duties", "simulate_fast",
+           "pose_errors"]
 
 #: Typical magnitude of each state (for the absolute tolerance ``atol = rtol * scale``).
 _SCALE = np.concatenate([
@@ -156,18 +157,56 @@ def integrate_reference(rig_params: RigParams, duties_sequence, x0, *, fing=None
     return X
 
 
-def simulate_fast(rig_params: RigParams, duties_sequence, x0) -> np.ndarray:
-    """The fast simulator (:class:`SimulatedRig`) from ``x0`` over the duties; states at period ends."""
+def simulate_fast(rig_params: RigParams, duties_sequence, x0, integrator: str = "default",
+                  max_step_s: float | None = None) -> np.ndarray:
+    """The fast simulator from ``x0`` over the duties; states at the period ends.
+
+    ``integrator="default"`` is :meth:`SimulatedRig.step` itself (Dormand-Prince 5(4),
+    ``max_step_s`` overriding ``rig.toml``); ``"rk4"`` the former fixed-step RK4
+    (:func:`pncli.plant.core.advance_period`, ``max_step_s`` default 2e-4 s), for
+    comparison.  No finger, no link forces.
+    """
+    import dataclasses
+
     from pncli.plant.rig import SimulatedRig
 
     D = np.asarray(duties_sequence, float).reshape(-1, 6)
+    if integrator == "default" and max_step_s is not None:
+        rig_params = dataclasses.replace(
+            rig_params, integrator=dataclasses.replace(rig_params.integrator, max_step_s=max_step_s))
     rig = SimulatedRig(rig_params, seed=0, initial="vented")
     rig.x[:] = x0
     X = np.empty((D.shape[0], core.NX))
+    if integrator == "default":
+        for k in range(D.shape[0]):
+            rig.step(D[k])
+            X[k] = rig.x
+        return X
+    if integrator != "rk4":
+        raise ValueError(f"integrator must be 'default' or 'rk4', got {integrator!r}")
+    h = 2e-4 if max_step_s is None else max_step_s
+    v = rig_params.valve
+    z6 = np.zeros(6)
     for k in range(D.shape[0]):
-        rig.step(D[k])
+        nseg = core.schedule_period(np.clip(D[k], 0.0, 1.0), rig.period_s, v.opening_delay_s,
+                                    v.closing_delay_s, v.pwm_resolution_s, rig._coil_prev, rig._valve_now,
+                                    rig._ev_t, rig._ev_s, rig._ev_n, rig._seg_t, rig._seg_v)
+        core.advance_period(rig.x, nseg, rig._seg_t, rig._seg_v, rig.period_s, 0.0, 0.0, z6, z6, rig.prm,
+                            rig._base, rig._plat, rig._L0, rig._fing, h, rig._open_time)
         X[k] = rig.x
     return X
+
+
+def impact_duties() -> np.ndarray:
+    """1 s of bang-bang duties that slam the rods onto both end stops (up to ~0.5 m/s).
+
+    Full supply (rods shoot out onto the extended stops), vent (fall back onto the
+    retracted stops), two opposite corners (three valves open, three vented), 60 %,
+    vent.  Start from the vented rest state.
+    """
+    return np.array([np.ones(6)] * 15 + [np.zeros(6)] * 20
+                    + [np.array([1, 1, 0, 0, 1, 0.0])] * 15 + [np.array([0, 0, 1, 1, 0, 1.0])] * 15
+                    + [np.full(6, 0.6)] * 15 + [np.zeros(6)] * 20)
 
 
 def pose_errors(X, X_ref) -> dict:
