@@ -4,17 +4,22 @@ RTF = simulated seconds per wall-clock second of :meth:`SimulatedRig.step` (the 
 44-state model at the default ``rig.toml``), JIT compile time excluded (warm-up run
 first).  The duty sequence is that of a closed-loop run (lift from rest, an x step and
 a roll step; :func:`pncli.plant.reference.closed_loop_duties`) replayed open loop; a
-pseudo-random sequence (more valve edges, so more RK4 steps) is timed too.
+pseudo-random sequence (a new duty on every valve every period: more valve edges, so
+more integration segments) is timed too.
 
 Also reported: the same replay with the sensors and the ground truth read every tick
-(what ``pncli run`` costs on the plant side), the wall-time ratio against the
-tight-tolerance reference integrator (:mod:`pncli.plant.reference`) on the first 2 s
-and the pose error against it, and the wall time of ``pncli run all --json`` in a
-temporary folder.
+(what ``pncli run`` costs on the plant side); the former fixed-step RK4 integrator on
+the same replay; the wall-time ratio against the tight-tolerance reference integrator
+(:mod:`pncli.plant.reference`) on the first 2 s and the pose error against it; the
+right-hand side run by CPython (``NUMBA_DISABLE_JIT=1``, subprocess) against numba;
+the cold JIT compile time (empty numba cache, subprocess); and the wall time of
+``pncli run all --json`` in a temporary folder.
 
 Usage::
 
-    python benchmarks/sim_rtf.py [--json] [--seconds N] [--repeats N] [--no-run-all] [--no-reference]
+    python benchmarks/sim_rtf.py [--json] [--seconds N] [--repeats N] [--no-run-all]
+                                 [--no-reference] [--no-python]
+    python benchmarks/sim_rtf.py --accuracy     # pose error table against the reference
 """
 
 from __future__ import annotations
@@ -36,10 +41,37 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pncli.plant.params import load_rig  # noqa: E402
-from pncli.plant.reference import closed_loop_duties, integrate_reference, pose_errors  # noqa: E402
+from pncli.plant.reference import closed_loop_duties, integrate_reference, pose_errors, simulate_fast  # noqa: E402
 from pncli.plant.rig import SimulatedRig  # noqa: E402
 
 __all__ = ["time_replay", "measure", "main"]
+
+# Timed in a subprocess: the rhs per call and one period of SimulatedRig.step, with or
+# without the JIT (the same source either way).  Prints JSON.
+_RHS_SNIPPET = r"""
+import json, time, numpy as np
+from pncli.plant import core
+from pncli.plant.params import load_rig
+from pncli.plant.rig import SimulatedRig
+rig = SimulatedRig(load_rig(), seed=0, initial="home")
+t0 = time.perf_counter()
+rig.step(np.full(6, 0.4))
+first_step_s = time.perf_counter() - t0
+out = np.empty(core.NX); ws = core.make_workspace(); valve = np.ones(6, dtype=np.int64); fl = np.zeros(6)
+args = (rig.x, valve, 0.0, fl, rig.prm, rig._base, rig._plat, rig._L0, rig._fing, out, ws)
+n = int(__N__)
+core.rhs(*args)
+t0 = time.perf_counter()
+for _ in range(n):
+    core.rhs(*args)
+rhs_call_us = (time.perf_counter() - t0) / n * 1e6
+st = getattr(rig, "integrator_stats", None)
+t0 = time.perf_counter()
+for _ in range(__P__):
+    rig.step(np.full(6, 0.4))
+period_us = (time.perf_counter() - t0) / __P__ * 1e6
+print(json.dumps({"first_step_s": first_step_s, "rhs_call_us": rhs_call_us, "period_us": period_us}))
+"""
 
 
 def time_replay(rig_params, duties, x0, sensors: bool = False):
@@ -58,19 +90,35 @@ def time_replay(rig_params, duties, x0, sensors: bool = False):
     return time.perf_counter() - t0, rig
 
 
-def _run_all_s() -> float | None:
+def _subprocess_json(code: str, env_extra: dict) -> dict | None:
+    env = dict(os.environ, **env_extra)
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    if r.returncode != 0:
+        return None
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _run_all() -> dict:
+    """Wall time of ``pncli run all --json`` in a temporary folder, and whether every check passed."""
     exe = shutil.which("pncli", path=str(Path(sys.executable).parent)) or shutil.which("pncli")
     if exe is None:
-        return None
+        return {"run_all_s": None}
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         r = subprocess.run([exe, "run", "all", "--json"], cwd=d, env=dict(os.environ),
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                           capture_output=True, text=True)
         wall = time.perf_counter() - t0
-    return round(wall, 2) if r.returncode == 0 else None
+    out = {"run_all_s": round(wall, 2), "run_all_returncode": r.returncode}
+    try:
+        checks = json.loads(r.stdout).get("checks", [])
+        out["run_all_checks_failed"] = [c["name"] for c in checks if not c.get("passed")]
+    except (ValueError, AttributeError):
+        pass
+    return out
 
 
-def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, reference: bool = True) -> dict:
+def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, reference: bool = True,
+            python: bool = True) -> dict:
     rig_params = load_rig()
     T = rig_params.valve.pwm_period_s
     x0, D, _ = closed_loop_duties(rig_params, seconds)
@@ -78,45 +126,106 @@ def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, refere
     rnd = np.random.default_rng(1).random((n, 6))
     # warm-up: compile (or load the cache) and touch every path once
     time_replay(rig_params, D[:20], x0, sensors=True)
-    walls, wr, ws = [], [], []
-    steps = 0
+    simulate_fast(rig_params, D[:5], x0, "rk4")
+    walls, wr, ws, wk = [], [], [], []
+    rig = None
     for _ in range(repeats):
         w, rig = time_replay(rig_params, D, x0)
         walls.append(w)
-        steps = rig.rk4_steps
         wr.append(time_replay(rig_params, rnd, x0)[0])
         ws.append(time_replay(rig_params, D, x0, sensors=True)[0])
+        t0 = time.perf_counter()
+        simulate_fast(rig_params, D, x0, "rk4")
+        wk.append(time.perf_counter() - t0)
     sim_s = n * T
+    stats = getattr(rig, "integrator_stats", None)
     res = {
         "rtf": round(sim_s / min(walls), 1),
         "rtf_median": round(sim_s / float(np.median(walls)), 1),
         "repeats": repeats,
         "seconds": sim_s,
         "max_step_s": rig_params.integrator.max_step_s,
-        "rk4_steps_per_period": round(steps / n, 2),
+        # SimulatedRig.rk4_steps counts the integrator's accepted steps (Dormand-Prince 5(4) now)
+        "rk4_steps_per_period": round(rig.rk4_steps / n, 2),
+        "rhs_evals_per_period": round(int(stats[2]) / n, 1) if stats is not None else None,
+        "rejected_steps_pct": (round(100.0 * int(stats[1]) / max(int(stats[0] + stats[1]), 1), 1)
+                               if stats is not None else None),
+        "us_per_period_median": round(float(np.median(walls)) / n * 1e6, 1),
         "rtf_random_duties_median": round(sim_s / float(np.median(wr)), 1),
         "rtf_with_sensors_median": round(sim_s / float(np.median(ws)), 1),
-        "us_per_period_median": round(float(np.median(walls)) / n * 1e6, 1),
+        "rtf_rk4_2e-4_median": round(sim_s / float(np.median(wk)), 1),
     }
     if reference:
         m = min(n, int(round(2.0 / T)))
-        w_fast, rig = time_replay(rig_params, D[:m], x0)
-        Xf = np.empty((m, rig.x.size))
-        r2 = SimulatedRig(rig_params, seed=0, initial="vented")
-        r2.x[:] = x0
-        for k in range(m):
-            r2.step(D[k])
-            Xf[k] = r2.x
+        w_fast = float(np.median([time_replay(rig_params, D[:m], x0)[0] for _ in range(5)]))
+        Xf = simulate_fast(rig_params, D[:m], x0)
         Xr, info = integrate_reference(rig_params, D[:m], x0, full_output=True)
         e = pose_errors(Xf, Xr)
+        # how many times faster the simulator is than the reference: reference wall / fast wall
         res["reference_speed_ratio"] = round(info["wall_s"] / w_fast, 1)
         res["reference_wall_s"] = round(info["wall_s"], 2)
         res["fast_wall_s"] = round(w_fast, 4)
         res["reference_pose_err_um"] = round(e["position_m"] * 1e6, 4)
         res["reference_angle_err_deg"] = float(f"{e['angle_deg']:.3g}")
+    if python:
+        jit = _subprocess_json(_RHS_SNIPPET.replace("__N__", "20000").replace("__P__", "50"), {})
+        with tempfile.TemporaryDirectory() as d:
+            cold = _subprocess_json(_RHS_SNIPPET.replace("__N__", "10").replace("__P__", "1"),
+                                    {"NUMBA_CACHE_DIR": d})
+        py = _subprocess_json(_RHS_SNIPPET.replace("__N__", "200").replace("__P__", "1"),
+                              {"NUMBA_DISABLE_JIT": "1"})
+        if jit and py:
+            res["rhs_call_us_numba"] = round(jit["rhs_call_us"], 2)     # from Python: includes dispatch
+            res["rhs_eval_us_in_integrator"] = round(res["us_per_period_median"] / res["rhs_evals_per_period"], 3) \
+                if res["rhs_evals_per_period"] else None
+            res["rhs_call_us_python"] = round(py["rhs_call_us"], 1)
+            if res["rhs_eval_us_in_integrator"]:
+                res["python_over_numba_rhs"] = round(py["rhs_call_us"] / res["rhs_eval_us_in_integrator"])
+            res["period_ms_python"] = round(py["period_us"] / 1e3, 1)
+            res["python_over_numba_period"] = round(py["period_us"] / jit["period_us"])
+        if cold:
+            res["jit_compile_s_cold"] = round(cold["first_step_s"], 1)
     if run_all:
-        res["run_all_s"] = _run_all_s()
+        res.update(_run_all())
     return res
+
+
+def _open_loop_duties(T: float) -> np.ndarray:
+    """The default ``experiments/open-loop.toml`` pattern (every valve alike), 4.5 s."""
+    times, duties = [0.0, 0.5, 1.5, 2.5, 3.5], [0.0, 0.45, 0.38, 0.6, 0.0]
+    n = int(round(4.5 / T))
+    return np.array([np.full(6, duties[int(np.searchsorted(times, k * T + 1e-12, side="right")) - 1])
+                     for k in range(n)])
+
+
+def accuracy_table() -> str:
+    """Markdown table: pose error of each integrator against the reference, per scenario."""
+    from pncli.plant.reference import impact_duties
+
+    rig_params = load_rig()
+    T = rig_params.valve.pwm_period_s
+    x_rest = SimulatedRig(rig_params, seed=0, initial="vented").x.copy()
+    x2, d2, _ = closed_loop_duties(rig_params, 2.0)
+    x5, d5, _ = closed_loop_duties(rig_params, 5.0)
+    scenarios = [("closed loop, 2 s", x2, d2), ("closed loop 5 s, first 2 s", x5, d5[:int(round(2.0 / T))]),
+                 ("end-stop impacts, 1 s", x_rest, impact_duties()),
+                 ("open-loop experiment, 4.5 s", x_rest, _open_loop_duties(T))]
+    integrators = [("Dormand-Prince 5(4), rtol 2e-6 (default)", "default", None),
+                   ("RK4, 2e-4 s (former default)", "rk4", 2e-4), ("RK4, 1e-4 s", "rk4", 1e-4),
+                   ("RK4, 5e-5 s", "rk4", 5e-5)]
+    refs = [integrate_reference(rig_params, D, x0) for _, x0, D in scenarios]
+    head = ("| integrator | " + " | ".join(nm for nm, _, _ in scenarios)
+            + " | rhs evaluations per period (closed loop 2 s) |")
+    lines = [head, "|" + "---|" * (len(scenarios) + 2)]
+    for label, kind, h in integrators:
+        cells, evals = [], None
+        for (_, x0, D), Xr in zip(scenarios, refs):
+            X, ev = simulate_fast(rig_params, D, x0, kind, h, full_output=True)
+            evals = ev / len(D) if evals is None else evals
+            e = pose_errors(X, Xr)
+            cells.append(f"{e['position_m'] * 1e6:.3g} um / {e['angle_deg']:.2g} deg")
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {evals:.0f} |")
+    return "\n".join(lines)
 
 
 def main(argv=None) -> None:
@@ -127,8 +236,16 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--no-run-all", action="store_true", help="skip timing `pncli run all`")
     ap.add_argument("--no-reference", action="store_true", help="skip the reference integrator")
+    ap.add_argument("--no-python", action="store_true",
+                    help="skip the pure-Python rhs and the cold-compile subprocesses")
+    ap.add_argument("--accuracy", action="store_true",
+                    help="print only the accuracy table against the reference (markdown)")
     a = ap.parse_args(argv)
-    res = measure(a.seconds, a.repeats, run_all=not a.no_run_all, reference=not a.no_reference)
+    if a.accuracy:
+        print(accuracy_table())
+        return
+    res = measure(a.seconds, a.repeats, run_all=not a.no_run_all, reference=not a.no_reference,
+                  python=not a.no_python)
     if a.json:
         print(json.dumps(res))
     else:

@@ -32,7 +32,7 @@ valve switching instant so that no step straddles a discontinuity of the valve s
 import numpy as np
 from numba import njit
 
-from pncli.kinematics._kernels import leg_vectors, leg_vectors_into, rot_rpy, twist_jacobian, twist_jacobian_into
+from pncli.kinematics._kernels import rot_rpy
 
 __all__ = ["NX", "NP", "iso6358_flow", "rhs", "schedule_period", "advance_period", "aux_outputs",
            "pack_params", "chamber_rates", "step_period", "make_workspace", "dp54_period",
@@ -936,36 +936,41 @@ def step_period(x, duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s
     return steps
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def aux_outputs(x, valve, fpush, flink, prm, base, plat, L0, fing):
     """Measurable and true quantities at state ``x``.
 
     Returns rod displacements (6), rod velocities (6), gauge pressures (6), the pad
     (finger) force, and the contact point in the home frame (3).
     """
-    h = x[0:6]
-    L, n, r = leg_vectors(h, base, plat)
-    Jt = twist_jacobian(n, r)
+    R = rot_rpy(x[3], x[4], x[5])
     rod = np.empty(6)
     rodv = np.empty(6)
     pg = np.empty(6)
     for i in range(6):
-        rod[i] = L[i] - L0[i]
-        s = 0.0
-        for k in range(6):
-            s += Jt[i, k] * x[6 + k]
-        rodv[i] = s
+        # leg_vectors and twist_jacobian, one leg at a time
+        rx = R[0, 0] * plat[i, 0] + R[0, 1] * plat[i, 1] + R[0, 2] * plat[i, 2]
+        ry = R[1, 0] * plat[i, 0] + R[1, 1] * plat[i, 1] + R[1, 2] * plat[i, 2]
+        rz = R[2, 0] * plat[i, 0] + R[2, 1] * plat[i, 1] + R[2, 2] * plat[i, 2]
+        dx = x[0] + rx - base[i, 0]
+        dy = x[1] + ry - base[i, 1]
+        dz = x[2] + rz - base[i, 2]
+        Li = np.sqrt(dx * dx + dy * dy + dz * dz)
+        nx, ny, nz = dx / Li, dy / Li, dz / Li
+        rod[i] = Li - L0[i]
+        rodv[i] = (nx * x[6] + ny * x[7] + nz * x[8] + (ry * nz - rz * ny) * x[9]
+                   + (rz * nx - rx * nz) * x[10] + (rx * ny - ry * nx) * x[11])
         V = prm[I_VDEAD] + prm[I_AREA] * rod[i]
         if V < 0.05 * prm[I_VDEAD]:
             V = 0.05 * prm[I_VDEAD]
         pg[i] = x[12 + i] * R_GAS * x[18 + i] / V - prm[I_PA]
-    R = rot_rpy(h[3], h[4], h[5])
     fpad = 0.0
     if fing[9] > 0.5:
         out = np.empty(x.shape[0])
         ws = (np.empty(6), np.empty((6, 3)), np.empty((6, 3)), np.empty((6, 6)), np.empty((3, 3)),
               np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((6, 6)), np.empty(6), np.empty(6))
         fpad = rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws)
-    rc = R @ fing[6:9]
-    cp = np.array([h[0] + rc[0], h[1] + rc[1], h[2] + rc[2]])
+    cp = np.empty(3)
+    for a in range(3):
+        cp[a] = x[a] + R[a, 0] * fing[6] + R[a, 1] * fing[7] + R[a, 2] * fing[8]
     return rod, rodv, pg, fpad, cp

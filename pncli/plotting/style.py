@@ -14,6 +14,8 @@ plt.rcParams.update({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3, "figu
 
 
 def new_figure(rows: int, cols: int = 1, w: float = 6.4, h_per_row: float = 2.0, **kw):
+    """A figure of ``rows x cols`` panels, ``h_per_row`` inches each, constrained layout."""
+    kw.setdefault("layout", "constrained")
     return plt.subplots(rows, cols, figsize=(w, max(2.4, h_per_row * rows)), squeeze=False, **kw)
 
 
