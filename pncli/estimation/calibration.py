@@ -29,7 +29,7 @@ import numpy as np
 from pncli.config.schema import load_toml
 from pncli.errors import PncliError
 
-__all__ = ["FORMAT", "LINKS", "Calibration", "geometry_fingerprint", "controller_fingerprint",
+__all__ = ["resolve_calibration", "FORMAT", "LINKS", "Calibration", "geometry_fingerprint", "controller_fingerprint",
            "load_calibration", "save_calibration", "model_calibration"]
 
 #: Format tag of the file; bumped if the layout changes.
@@ -208,3 +208,15 @@ def model_calibration(cp, geometry, fmin_hz: float, fmax_hz: float, T1_s: float)
                        fmax_hz=fmax_hz, fit_rms_db=fit.rms_db, fit_rms_deg=fit.rms_deg,
                        geometry_fingerprint=geometry_fingerprint(geometry),
                        controller_fingerprint=controller_fingerprint(cp))
+
+
+def resolve_calibration(path, geometry, cp, fmin_hz: float = 0.2, fmax_hz: float = 2.0,
+                        T1_s: float = 0.005) -> Calibration:
+    """The calibration a run uses: the file from ``identify --save`` if given, else the model.
+
+    The model is Eq. 17 fitted to Eq. 4 of the controller over ``fmin_hz .. fmax_hz`` (the
+    design values, what a rig has before it is identified).
+    """
+    if path:
+        return load_calibration(path, geometry, cp)
+    return model_calibration(cp, geometry, fmin_hz, fmax_hz, T1_s)

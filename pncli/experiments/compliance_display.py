@@ -25,7 +25,7 @@ from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, complian
 from pncli.config.schema import param
 from pncli.errors import PncliError, RunAborted
 from pncli.experiments.base import Check, Experiment
-from pncli.experiments.phases import lift_reference
+from pncli.experiments.phases import lift_reference, use_reference_model
 from pncli.plant.rig import FingerContact
 
 __all__ = ["ComplianceDisplay", "push_profile"]
@@ -83,16 +83,10 @@ class ComplianceDisplay(Experiment):
 
     def validate(self, ctx) -> None:
         p = self.p
-        import dataclasses
-        from pncli.estimation.calibration import load_calibration, model_calibration
-        if ctx.opts.calibration:
-            self._cal = load_calibration(ctx.opts.calibration, ctx.geometry, ctx.cp)
-        else:  # Eq. 17 fitted to Eq. 4 of the controller (no identification): the paper's design values
-            self._cal = model_calibration(ctx.cp, ctx.geometry, 0.2, 2.0, 0.005)
+        from pncli.estimation.calibration import resolve_calibration
+        self._cal = resolve_calibration(ctx.opts.calibration, ctx.geometry, ctx.cp)
         ctx.calibration = self._cal.to_dict()
-        if len(p.wn_rad_per_s) != 6 or len(p.zeta) != 6:
-            raise PncliError(f"{self.file.path}: 'parameters.wn_rad_per_s' and 'parameters.zeta' need 6 entries")
-        ctx.cp = dataclasses.replace(ctx.cp, wn_rad_per_s=tuple(p.wn_rad_per_s), zeta=tuple(p.zeta))
+        use_reference_model(ctx, p.wn_rad_per_s, p.zeta, self.file.path)
         if not (0.0 < p.beta_deg <= 90.0):
             raise PncliError(f"beta = {p.beta_deg:g} deg is off the shell: allowed 0 < beta <= 90 deg (upper hemisphere)")
         if not (p.kd_N_per_mm > 0 and math.isfinite(p.kd_N_per_mm)):

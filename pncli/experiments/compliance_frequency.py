@@ -19,7 +19,7 @@ from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, complian
 from pncli.config.schema import param
 from pncli.errors import PncliError
 from pncli.experiments.base import Check, Experiment
-from pncli.experiments.phases import lift_reference
+from pncli.experiments.phases import lift_reference, use_reference_model
 from pncli.plant.rig import FingerContact
 
 __all__ = ["ComplianceFrequency"]
@@ -53,14 +53,9 @@ class ComplianceFrequency(Experiment):
 
     def validate(self, ctx) -> None:
         p = self.p
-        import dataclasses
-        if len(p.wn_rad_per_s) != 6 or len(p.zeta) != 6:
-            raise PncliError(f"{self.file.path}: 'parameters.wn_rad_per_s' and 'parameters.zeta' need 6 entries")
-        ctx.cp = dataclasses.replace(ctx.cp, wn_rad_per_s=tuple(p.wn_rad_per_s), zeta=tuple(p.zeta))
-        from pncli.estimation.calibration import load_calibration, model_calibration
-        cal = (load_calibration(ctx.opts.calibration, ctx.geometry, ctx.cp) if ctx.opts.calibration
-               else model_calibration(ctx.cp, ctx.geometry, 0.2, 2.0, 0.005))
-        ctx.calibration = cal.to_dict()
+        use_reference_model(ctx, p.wn_rad_per_s, p.zeta, self.file.path)
+        from pncli.estimation.calibration import resolve_calibration
+        ctx.calibration = resolve_calibration(ctx.opts.calibration, ctx.geometry, ctx.cp).to_dict()
         for a in p.axes:
             if a not in _DIRS:
                 raise PncliError(f"unknown axis {a!r}; allowed: x, y, z")

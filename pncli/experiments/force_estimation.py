@@ -27,7 +27,7 @@ import numpy as np
 
 from pncli.config.schema import param
 from pncli.errors import PncliError
-from pncli.estimation.calibration import LINKS, load_calibration, model_calibration
+from pncli.estimation.calibration import LINKS, resolve_calibration
 from pncli.estimation.link_force import DISCRETISATION, LinkForceEstimator
 from pncli.experiments.base import Check, Experiment
 from pncli.experiments.identify import apply_link_force, check_link
@@ -124,10 +124,8 @@ class ForceEstimation(Experiment):
         nyq = 0.5 / ctx.cp.period_s
         if p.sine_freq_hz >= nyq or p.model_fmax_hz >= nyq:
             raise PncliError(f"frequencies must be below the Nyquist frequency {nyq:g} Hz")
-        if ctx.opts.calibration:
-            cal = load_calibration(ctx.opts.calibration, ctx.geometry, ctx.cp)
-        else:
-            cal = model_calibration(ctx.cp, ctx.geometry, p.model_fmin_hz, p.model_fmax_hz, p.T1_s)
+        cal = resolve_calibration(ctx.opts.calibration, ctx.geometry, ctx.cp, p.model_fmin_hz, p.model_fmax_hz,
+                                  p.T1_s)
         d = cal.to_dict()
         d["discretisation"] = DISCRETISATION
         ctx.calibration = d

@@ -1,10 +1,26 @@
-"""Reference trajectories shared by the experiments (the lift from rest to home)."""
+"""What the experiments share before and around their own part: the lift, the reference model."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-__all__ = ["lift_reference"]
+from pncli.errors import PncliError
+
+__all__ = ["lift_reference", "use_reference_model"]
+
+
+def use_reference_model(ctx, wn_rad_per_s, zeta, where) -> None:
+    """Put the experiment's Eq. 1 parameters (ω_n, ζ per axis) into the controller's.
+
+    Both need 6 entries (x, y, z, roll, pitch, yaw); the positivity is checked where the
+    experiment file is loaded.
+    """
+    if len(wn_rad_per_s) != 6 or len(zeta) != 6:
+        raise PncliError(f"{where}: 'parameters.wn_rad_per_s' and 'parameters.zeta' need 6 entries "
+                         "(x, y, z, roll, pitch, yaw)")
+    ctx.cp = dataclasses.replace(ctx.cp, wn_rad_per_s=tuple(wn_rad_per_s), zeta=tuple(zeta))
 
 
 def lift_reference(h0: np.ndarray, lift_s: float):

@@ -24,7 +24,7 @@ from pncli.config.schema import param
 from pncli.control.params import AXES
 from pncli.errors import PncliError
 from pncli.experiments.base import Check, Experiment
-from pncli.experiments.phases import lift_reference
+from pncli.experiments.phases import lift_reference, use_reference_model
 
 __all__ = ["StepResponse"]
 
@@ -49,9 +49,9 @@ class StepResponse(Experiment):
 
     def validate(self, ctx) -> None:
         p = self.p
-        for nm in ("amplitudes", "wn_rad_per_s", "zeta"):
-            if len(getattr(p, nm)) != 6:
-                raise PncliError(f"{self.file.path}: 'parameters.{nm}' needs 6 entries ({', '.join(AXES)})")
+        if len(p.amplitudes) != 6:
+            raise PncliError(f"{self.file.path}: 'parameters.amplitudes' needs 6 entries ({', '.join(AXES)})")
+        use_reference_model(ctx, p.wn_rad_per_s, p.zeta, self.file.path)
         for a in p.axes:
             if a not in AXES:
                 raise PncliError(f"unknown axis {a!r}; allowed: {', '.join(AXES)}")
@@ -66,9 +66,6 @@ class StepResponse(Experiment):
             if amp == 0 or not (lo < amp < hi):
                 raise PncliError(f"step on {a} = {amp:g} {unit} is outside the workspace: allowed "
                                  f"{lo:.4g} .. {hi:.4g} {unit} (non-zero, rods {m * 1e3:g} mm inside the stroke)")
-        # the paper's omega_n and zeta go into the controller (G_r and C1)
-        import dataclasses
-        ctx.cp = dataclasses.replace(ctx.cp, wn_rad_per_s=tuple(p.wn_rad_per_s), zeta=tuple(p.zeta))
 
     def _schedule(self):
         p = self.p
