@@ -113,7 +113,8 @@ def _run_all() -> dict:
         checks = json.loads(r.stdout).get("checks", [])
         out["run_all_checks_failed"] = [c["name"] for c in checks if not c.get("passed")]
     except (ValueError, AttributeError):
-        pass
+        err = r.stderr.strip().splitlines()
+        out["run_all_error"] = err[-1] if err else "no JSON on stdout"
     return out
 
 

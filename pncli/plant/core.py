@@ -1,4 +1,4 @@
-"""Numba core of the simulated rig: right-hand side, valve schedule, RK4 over one period.
+"""Numba core of the simulated rig: right-hand side, valve schedule, integration over one period.
 
 State vector ``x`` (SI):
 
@@ -25,8 +25,12 @@ Physics (one idea per function below):
   terms of the rods neglected: rods weigh 3% of the platform),
 - a finger on a fixed line pressing the shell through a pad that only pushes.
 
-Integration: classic RK4 with a fixed maximum step, the PWM period split at every
-valve switching instant so that no step straddles a discontinuity of the valve state.
+Integration: the PWM period is split at every valve switching instant, so that no step
+straddles a discontinuity of the valve state, and each segment is integrated by the
+error-controlled Dormand-Prince 5(4) pair (:func:`dp54_period`; :func:`step_period` is
+the whole period in one call).  The former fixed-step RK4 (:func:`advance_period`) is
+kept for comparison.  Accuracy against a tight-tolerance reference
+(:mod:`pncli.plant.reference`) and speed: docs/simulator-performance.md.
 """
 
 import numpy as np
@@ -208,8 +212,9 @@ def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
 def _rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     """The body of :func:`rhs`, inlined (numba IR) into each integrator's single call site.
 
-    Inlining matters: an ordinary call costs about as much as the body itself (the
-    reference counts of its ~20 array arguments).  Written for speed: one sine and
+    Inlining matters: an ordinary call cost about 0.2 us, more than half the body
+    (measured; the reference counting of its ~20 array arguments is the likely cause).
+    Written for speed: one sine and
     cosine per angle (shared by the rotation and the roll-pitch-yaw rates), one
     reciprocal per leg length, the port constants computed once per call, no ``exp``
     where the Stribeck term is below 1e-26 of the friction level, and an unrolled
