@@ -42,6 +42,8 @@ class ControllerParams:
     fk_tolerance_m: float = param(unit="m", positive=True)
     fk_max_iterations: int = param(unit="1", positive=True)
     stroke_margin_m: float = param(unit="m", min=0.0)
+    platform_mass_kg: float = param(0.0, unit="kg", min=0.0, help="nominal moving mass (CAD), weight fed forward")
+    platform_com_above_centre_m: float = param(0.0, unit="m", help="nominal centre of mass above the compliance centre")
 
     def validate(self, where: str):
         from pncli.errors import ConfigError

@@ -9,8 +9,9 @@ Per sample, from the sensor sample only:
    velocity loop this makes ``H = G_r H_d`` (Eq. 1).
 4. ``sL_d = J(H) sH_d`` (Eq. 2).
 5. Velocity loop per link: disturbance observer
-   ``D_hat = Q (A P - (m_n s + b_n) sL)``, ``Q = 1/(1 + T_q s)``, and the phase lead
-   ``C2`` that cancels ``A G_p / (m_n s + b_n)``: ``A P_d = A C2 sL_d + D_hat``.
+   ``D_hat = Q (A P - F_known - (m_n s + b_n) sL)``, ``Q = 1/(1 + T_q s)``, and the phase
+   lead ``C2`` that cancels ``A G_p / (m_n s + b_n)``: ``A P_d = A C2 sL_d + D_hat + F_known``
+   (``F_known``: the return spring and the platform's weight, fed forward; docs/control.md).
 6. Pressure loop ``G_p``: duty = valve inverse(P_d) + gain (P_d - P).
 
 The link impedance of Eq. 3-4 follows: ``F_e = I_mp (sL_d - sL)``,
@@ -101,7 +102,7 @@ class PositionController:
         self.h = fk.h
         self._l_prev = l.copy()
         AP = self.cp.area_m2 * sample.pressure_Pa
-        self.Q.reset(AP - (self.cp.spring_preload_N + self.cp.spring_rate_N_per_m * l))
+        self.Q.reset(AP - self._known_force(l, self.h, K.hand_jacobian(self.h, self.geo.base, self.geo.plat)))
         self.QN.reset(np.zeros(6))
         self.C2.reset(np.zeros(6))
         self.C1.reset(np.zeros(6))
@@ -121,6 +122,29 @@ class PositionController:
             else:
                 hi = mid
         return h_d * lo
+
+    def _known_force(self, l, h, J) -> np.ndarray:
+        """The link forces the controller knows (return spring + the platform's weight), fed forward."""
+        cp = self.cp
+        return cp.spring_preload_N + cp.spring_rate_N_per_m * l + self._gravity_links(h, J)
+
+    def _gravity_links(self, h, J) -> np.ndarray:
+        """Axial link forces that carry the platform's weight at pose ``h`` (known part, fed forward).
+
+        From the nominal platform mass and centre of mass (CAD): ``f = J_t^-T W_g`` with ``W_g``
+        the weight's wrench about the compliance centre.  Zero when the mass is set to 0.
+        """
+        cp = self.cp
+        if cp.platform_mass_kg <= 0:
+            return np.zeros(6)
+        R = K.rot_rpy(h[3], h[4], h[5])
+        c = R[:, 2] * cp.platform_com_above_centre_m
+        Fg = np.array([0.0, 0.0, -cp.platform_mass_kg * 9.81])
+        Wg = np.concatenate([Fg, np.cross(c, Fg)])
+        E = K.rpy_rate_matrix(h[3], h[4], h[5])
+        Jt = J.copy()
+        Jt[:, 3:] = J[:, 3:] @ np.linalg.inv(E)   # twist Jacobian from Eq. 2's
+        return np.linalg.solve(Jt.T, -Wg)
 
     def _pressure_loop(self, p_cmd, p_meas):
         """G_p: valve inverse feed-forward plus PI on the pressure error, anti-windup.
@@ -169,10 +193,10 @@ class PositionController:
         v = (l - self._l_prev) / cp.period_s
         self._l_prev = l.copy()
         AP = cp.area_m2 * sample.pressure_Pa
-        f_spring = cp.spring_preload_N + cp.spring_rate_N_per_m * l  # known part (0 if not compensated)
-        dob = self.Q.step(AP - f_spring) - self.QN.step(v)
+        f_known = self._known_force(l, h, J)
+        dob = self.Q.step(AP - f_known) - self.QN.step(v)
         p_ff = self.C2.step(sld)
-        p_cmd = np.clip(p_ff + (dob + f_spring) / cp.area_m2, 0.0, cp.supply_gauge_Pa)
+        p_cmd = np.clip(p_ff + (dob + f_known) / cp.area_m2, 0.0, cp.supply_gauge_Pa)
         duty = self._pressure_loop(p_cmd, sample.pressure_Pa)
         return ControlOutput(duties=duty, h=h.copy(), h_d=h_d.copy(), h_model=h_model, sl_d_m_per_s=sld,
                              sl_m_per_s=v, p_cmd_Pa=p_cmd, dob_N=dob, fk_iterations=int(it),
