@@ -1,93 +1,252 @@
-"""Cost of recording one 10 ms control tick.
+"""Cost of recording in the simulated tick loop.
 
-One tick logs /sensors, /command, /controller, /truth/pose, /truth/legs,
-/truth/external and /tf (7 messages) with realistic numpy values.  The script times
-many ticks into a temporary record (including chunk compression and writes, amortised)
-and prints the median per tick in microseconds and as a percentage of the 10 ms tick.
+The loop is the one ``pncli run`` runs (:class:`pncli.experiments.session.Session`:
+simulated rig, Fig. 3 position controller, zero reference; per tick it logs
+``/controller``, ``/tf``, ``/sensors``, ``/command``, ``/truth/pose``,
+``/truth/legs``, ``/truth/external``).  It is run alternately with a real
+:class:`~pncli.recorder.Recorder` and with a null recorder (same calls, no work),
+``--repeats`` times ``--ticks`` ticks each, in one process (warm JIT), and measured
+two ways:
+
+- *inside* (the headline figure): the time spent inside the recorder's calls, timed
+  around each call, less the same timing around the null recorder's calls, as a share
+  of the loop (null loop time plus that);
+- *loop*: the loop's wall time with the recorder less without it (medians).  On a
+  shared machine the plant's own speed drifts by tens of microseconds per tick
+  between runs, so this one is noisy; it also includes indirect costs (caches).
+
+``finish`` (summary record, footer, fsync) is outside the timed loop.  BLAS, OpenMP
+and numba use one thread (as in ``benchmarks/sim_rtf.py``): an idle BLAS thread
+spinning on the second core makes the loop time noisier.
+
+``--run EXPERIMENT`` measures a whole ``pncli run EXPERIMENT`` instead (in this
+process, into a temporary folder): its wall time and the time spent in the
+recorder's methods (constructor, logging, ``flush``, ``finish``).
 
 Usage::
 
-    python benchmarks/record_overhead.py [--json] [--ticks N]
+    python benchmarks/record_overhead.py [--json] [--ticks N] [--repeats N]
+                                         [--compression zstd|lz4|none]
+    python benchmarks/record_overhead.py --run step-response [--json]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import tempfile
-import time
-from pathlib import Path
+import os
 
-import numpy as np
+for _v in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
 
-from pncli.recorder import Recorder
+import argparse  # noqa: E402
+import json  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
-__all__ = ["log_tick", "measure", "main"]
+import numpy as np  # noqa: E402
 
-TICK_S = 0.010
+from pncli.backends.sim import SimBackend  # noqa: E402
+from pncli.control.params import load_controller  # noqa: E402
+from pncli.control.position import PositionController  # noqa: E402
+from pncli.experiments.session import Session  # noqa: E402
+from pncli.plant.params import load_rig  # noqa: E402
+from pncli.recorder import Recorder, open_record  # noqa: E402
 
+__all__ = ["NullRecorder", "TimedRecorder", "run_loop", "measure", "measure_run", "main"]
 
-def log_tick(rec: Recorder, k: int, rng: np.random.Generator) -> None:
-    """Log the messages of tick ``k`` (random but realistic values)."""
-    t = k * TICK_S
-    v6 = rng.random((12, 6))
-    h = v6[0] * 1e-3
-    rec.log("/sensors", t, seq=k, rod_m=v6[1] * 0.015, pressure_Pa=v6[2] * 4e5, force_N=1.2,
-            faults=0, applied_seq=k - 1)
-    rec.log("/command", t, seq=k, duties=v6[3], armed=True)
-    rec.log("/controller", t, h_ref=h, h_d=h, h_model=h, h=v6[4] * 1e-3, sl_d_m_per_s=v6[5],
-            p_cmd_Pa=v6[6] * 4e5, dob_N=v6[7], fk_iterations=3, fk_residual_m=1e-9)
-    rec.log("/truth/pose", t, h=h, h_dot=v6[8])
-    rec.log("/truth/legs", t, rod_m=v6[1] * 0.015, rod_velocity_m_per_s=v6[9],
-            pressure_Pa=v6[2] * 4e5, temperature_K=293 + v6[10], air_mass_kg=v6[11] * 1e-6,
-            mdot_in_kg_per_s=v6[9] * 1e-5, mdot_out_kg_per_s=v6[10] * 1e-5,
-            valve_open_fraction=v6[3])
-    rec.log("/truth/external", t, finger_force_N=1.0, contact_point_m=v6[0][:3],
-            link_force_N=v6[7])
-    rec.log_pose(t, h)
+_perf = time.perf_counter
 
 
-def measure(ticks: int = 3000, repeats: int = 5) -> dict:
-    """Median cost of one tick over ``repeats`` batches of ``ticks`` ticks.
+class NullRecorder:
+    """Takes the recorder's calls and does nothing (the loop without recording)."""
+
+    def log(self, topic, t_s, **fields):
+        pass
+
+    def log_pose(self, t_s, h):
+        pass
+
+    def log_contact(self, t_s, point_m, force_N):
+        pass
+
+    def event(self, t_s, text):
+        pass
+
+
+class TimedRecorder:
+    """Forwards to ``inner`` and adds up the time spent in its calls (``seconds``)."""
+
+    def __init__(self, inner):
+        self.inner, self.seconds = inner, 0.0
+
+    def log(self, topic, t_s, **fields):
+        t0 = _perf()
+        self.inner.log(topic, t_s, **fields)
+        self.seconds += _perf() - t0
+
+    def log_pose(self, t_s, h):
+        t0 = _perf()
+        self.inner.log_pose(t_s, h)
+        self.seconds += _perf() - t0
+
+    def log_contact(self, t_s, point_m, force_N):
+        t0 = _perf()
+        self.inner.log_contact(t_s, point_m, force_N)
+        self.seconds += _perf() - t0
+
+    def event(self, t_s, text):
+        t0 = _perf()
+        self.inner.event(t_s, text)
+        self.seconds += _perf() - t0
+
+
+def run_loop(recorder, ticks: int, rig=None, cp=None) -> float:
+    """Wall time of ``ticks`` simulated ticks logging to ``recorder``, s."""
+    rig = rig if rig is not None else load_rig()
+    cp = cp if cp is not None else load_controller()
+    backend = SimBackend(rig, seed=0)
+    session = Session(backend, PositionController(cp, backend.plant.geometry), recorder)
+    zero = np.zeros(6)
+    with backend:
+        session.first()
+        t0 = _perf()
+        session.run(ticks, lambda t: zero)
+        return _perf() - t0
+
+
+def measure(ticks: int = 1500, repeats: int = 7, compression: str = "zstd") -> dict:
+    """Run the comparison (see the module docstring); all times in us per tick.
 
     Returns
     -------
     dict
-        ``us_per_tick_median``, ``percent_of_10ms_tick``, ``messages_per_tick``,
-        ``bytes_per_tick`` (compressed, on disk), ``ticks``, ``repeats``.
+        ``inside_us_per_tick`` and ``inside_percent_of_loop`` (from the in-call times),
+        ``loop_us_per_tick_recording`` / ``_null`` (medians), ``recording_us_per_tick``
+        and ``percent_of_loop`` (from the loop times), ``messages_per_tick``,
+        ``bytes_per_tick`` (on disk), ``ticks``, ``repeats``, ``compression``.
     """
-    rng = np.random.default_rng(0)
-    per_tick, size = [], 0
+    rig, cp = load_rig(), load_controller()
+    run_loop(NullRecorder(), 50, rig, cp)  # JIT, caches
+    loop_rec, loop_null, inside_rec, inside_null = [], [], [], []
+    messages = size = 0
     with tempfile.TemporaryDirectory() as d:
         for r in range(repeats):
-            path = Path(d) / f"bench{r}.mcap"
-            rec = Recorder(path, {"run": {"experiment": "benchmark"}}, centre_height_m=0.0046)
-            t0 = time.perf_counter()
-            for k in range(ticks):
-                log_tick(rec, k, rng)
-            rec.finish({})
-            per_tick.append((time.perf_counter() - t0) / ticks)
-            size = path.stat().st_size
-    us = float(np.median(per_tick) * 1e6)
-    return {"us_per_tick_median": round(us, 1),
-            "percent_of_10ms_tick": round(100.0 * us * 1e-6 / TICK_S, 2),
-            "messages_per_tick": 7, "bytes_per_tick": round(size / ticks, 1),
-            "ticks": ticks, "repeats": repeats}
+            order = ("rec", "null") if r % 2 == 0 else ("null", "rec")
+            for what in order:  # plain loops
+                if what == "rec":
+                    path = Path(d) / f"loop{r}.mcap"
+                    rec = Recorder(path, {"run": {"experiment": "benchmark"}}, compression=compression)
+                    loop_rec.append(run_loop(rec, ticks, rig, cp))
+                    rec.finish()
+                    size = path.stat().st_size
+                    rd = open_record(path)
+                    messages = sum(rd.message_count(t) for t in rd.topics())
+                    path.unlink()
+                else:
+                    loop_null.append(run_loop(NullRecorder(), ticks, rig, cp))
+            for what in order:  # the same, timing each recorder call
+                if what == "rec":
+                    rec = Recorder(Path(d) / f"timed{r}.mcap", {"run": {"experiment": "benchmark"}},
+                                   compression=compression)
+                    timed = TimedRecorder(rec)
+                    run_loop(timed, ticks, rig, cp)
+                    rec.finish()
+                    inside_rec.append(timed.seconds)
+                else:
+                    timed = TimedRecorder(NullRecorder())
+                    run_loop(timed, ticks, rig, cp)
+                    inside_null.append(timed.seconds)
+    us = 1e6 / ticks
+    rec_loop, null_loop = float(np.median(loop_rec)) * us, float(np.median(loop_null)) * us
+    inside = float(np.median(np.subtract(inside_rec, inside_null))) * us
+    cost = rec_loop - null_loop
+    return {
+        "inside_us_per_tick": round(inside, 1),
+        "inside_percent_of_loop": round(100.0 * inside / (null_loop + inside), 2),
+        "loop_us_per_tick_recording": round(rec_loop, 1),
+        "loop_us_per_tick_null": round(null_loop, 1),
+        "recording_us_per_tick": round(cost, 1),
+        "percent_of_loop": round(100.0 * cost / rec_loop, 2),
+        "messages_per_tick": round(messages / ticks, 2),
+        "bytes_per_tick": round(size / ticks, 1),
+        "ticks": ticks, "repeats": repeats, "compression": compression,
+    }
+
+
+def measure_run(experiment: str) -> dict:
+    """Wall time of ``pncli run EXPERIMENT`` and the part of it spent in the recorder.
+
+    Returns
+    -------
+    dict
+        ``run_wall_s``, ``recorder_s``, ``percent_of_run``, ``ticks`` (messages on
+        ``/sensors``), ``experiment``.
+    """
+    import pncli.recorder.writer as writer
+    from pncli.cli import main as cli_main
+
+    spent = [0.0]
+    originals = {}
+    for name in ("__init__", "log", "log_pose", "log_contact", "event", "flush", "finish"):
+        fn = originals[name] = getattr(writer.Recorder, name)
+
+        def timed(*args, _fn=fn, **kw):
+            t0 = _perf()
+            try:
+                return _fn(*args, **kw)
+            finally:
+                spent[0] += _perf() - t0
+        setattr(writer.Recorder, name, timed)
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            out = Path(d) / "run"
+            import contextlib
+            import io
+            with contextlib.redirect_stdout(io.StringIO()):
+                t0 = _perf()
+                try:
+                    cli_main(["run", experiment, "--out", str(out), "--json"])
+                except SystemExit as e:  # the command line ends with sys.exit
+                    if e.code not in (0, None):
+                        raise
+                wall = _perf() - t0
+            ticks = open_record(out / "record.mcap").message_count("/sensors")
+    finally:
+        for name, fn in originals.items():
+            setattr(writer.Recorder, name, fn)
+    return {"run_wall_s": round(wall, 3), "recorder_s": round(spent[0], 3),
+            "percent_of_run": round(100.0 * spent[0] / wall, 2), "ticks": ticks,
+            "experiment": experiment}
 
 
 def main(argv=None) -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print JSON only")
-    ap.add_argument("--ticks", type=int, default=3000)
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--ticks", type=int, default=1500)
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--compression", default="zstd", choices=("zstd", "lz4", "none"))
+    ap.add_argument("--run", metavar="EXPERIMENT", help="measure a whole pncli run instead")
     a = ap.parse_args(argv)
-    res = measure(a.ticks, a.repeats)
+    if a.run:
+        res = measure_run(a.run)
+        if a.json:
+            print(json.dumps(res))
+        else:
+            print(f"pncli run {a.run}: {res['run_wall_s']} s of wall time ({res['ticks']} ticks), "
+                  f"{res['recorder_s']} s in the recorder = {res['percent_of_run']} % of the run")
+        return
+    res = measure(a.ticks, a.repeats, a.compression)
     if a.json:
         print(json.dumps(res))
     else:
-        print(f"{res['us_per_tick_median']} us per 10 ms tick "
-              f"({res['percent_of_10ms_tick']} % of the tick), {res['bytes_per_tick']} B/tick on disk")
+        print(f"recording: {res['inside_us_per_tick']} us/tick inside the recorder's calls = "
+              f"{res['inside_percent_of_loop']} % of the simulated tick loop")
+        print(f"loop: {res['loop_us_per_tick_recording']} us/tick with recording, "
+              f"{res['loop_us_per_tick_null']} without: {res['recording_us_per_tick']} us/tick = "
+              f"{res['percent_of_loop']} % (noisy on a shared machine)")
+        print(f"{res['messages_per_tick']} messages, {res['bytes_per_tick']} B on disk per tick "
+              f"({res['compression']})")
 
 
 if __name__ == "__main__":

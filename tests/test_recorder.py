@@ -24,6 +24,7 @@ from pncli.recorder import metadata as md
 from pncli.recorder.recover import RECOVERED_REASON
 from pncli.recorder.rotations import quat_to_matrix
 from pncli.recorder.topics import SPEC, array_length
+from pncli.recorder.writer import DEFAULT_CHUNK_SIZE
 
 ROOT = Path(__file__).resolve().parents[1]
 CENTRE = 0.0046
@@ -251,11 +252,25 @@ def test_any_cut_reads_a_prefix_of_complete_chunks(tmp_path):
     assert seen_partial
 
 
+def _top_level_records(data: bytes):
+    """``(opcode, start, end)`` of every record after the magic (end excludes the footer magic)."""
+    out, pos = [], 8
+    while pos + 9 <= len(data) - 8:
+        length = int.from_bytes(data[pos + 1:pos + 9], "little")
+        out.append((data[pos], pos, pos + 9 + length))
+        pos += 9 + length
+    return out
+
+
 def test_corrupt_chunk_is_dropped_not_fatal(tmp_path):
     path = tmp_path / "c.mcap"
     _write_ticks(path, 600)
     data = bytearray(path.read_bytes())
+    # damage the middle of the chunk at (or first after) the middle of the file: the
+    # bytes there may belong to a message index, which readers of the data do not need
     mid = len(data) // 2
+    start, end = next((s, e) for op, s, e in _top_level_records(data) if op == 0x06 and e > mid)
+    mid = max(mid, (start + end) // 2)
     data[mid:mid + 16] = bytes(16)
     path.write_bytes(bytes(data))
     rd = open_record(path)
@@ -353,31 +368,205 @@ def test_sigint_finalises_with_status_interrupted(tmp_path):
     np.testing.assert_array_equal(seq, np.arange(len(seq)))  # nothing lost, even the last chunk
 
 
-def test_sigint_never_tears_a_message_write(tmp_path, monkeypatch):
-    """A SIGINT arriving while the MCAP writer adds a message is held back until the
-    writer's state is consistent; the finalised record then decodes completely."""
-    import mcap.writer
-    original = mcap.writer.Writer.add_message
-    calls = []
+def test_sigint_never_tears_a_message_write(tmp_path):
+    """A SIGINT arriving anywhere in a logging loop (also while the MCAP writer closes
+    and writes one of many small chunks) never leaves a half-written message: the
+    finalised record decodes completely and holds every message whose ``log`` returned,
+    plus at most the one being logged, in order; the summary counts agree."""
+    old = signal.signal(signal.SIGALRM, lambda *a: os.kill(os.getpid(), signal.SIGINT))
+    try:
+        for trial, delay in enumerate(np.linspace(0.003, 0.04, 10)):
+            path = tmp_path / f"int{trial}.mcap"
+            done = {"/events": 0, "/tf": 0}
+            with pytest.raises(KeyboardInterrupt):
+                with Recorder(path, {}, chunk_size=2048) as rec:
+                    signal.setitimer(signal.ITIMER_REAL, delay)
+                    for k in range(10 ** 7):
+                        rec.log("/events", k * 0.01, text=str(k))
+                        done["/events"] += 1
+                        rec.log_pose(k * 0.01, np.full(6, k * 1e-3))
+                        done["/tf"] += 1
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            with open(path, "rb") as f:
+                reader = make_reader(f, decoder_factories=[DecoderFactory()])
+                stats = reader.get_summary().statistics
+                got = {"/events": [], "/tf": []}
+                for m in reader.iter_decoded_messages():
+                    got[m.channel.topic].append(m.decoded_message)
+            assert stats.message_count == len(got["/events"]) + len(got["/tf"])
+            assert [m.text for m in got["/events"]] == [str(k) for k in range(len(got["/events"]))]
+            assert [m.translation.x for m in got["/tf"]] == [k * 1e-3 for k in range(len(got["/tf"]))]
+            for topic, n in done.items():
+                assert n <= len(got[topic]) <= n + 1
+            rd = open_record(path)
+            assert not rd.truncated and rd.status == "interrupted"
+            assert rd.summary["message_counts"] == {t: len(v) for t, v in got.items() if v}
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
 
-    def add_message(self, *args, **kw):
-        calls.append(1)
-        if len(calls) == 5:
-            os.kill(os.getpid(), signal.SIGINT)  # arrives "inside" add_message
-            time.sleep(0.01)
-        return original(self, *args, **kw)
 
-    monkeypatch.setattr(mcap.writer.Writer, "add_message", add_message)
-    path = tmp_path / "int.mcap"
-    attempted = 0
-    with pytest.raises(KeyboardInterrupt):
-        with Recorder(path, {}) as rec:
-            for k in range(1000):
-                attempted += 1
-                rec.log("/events", k * 0.01, text=str(k))
-    assert len(calls) >= 5
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        n = sum(1 for _ in reader.iter_decoded_messages())
-    assert n == attempted == reader.get_summary().statistics.message_count
-    assert open_record(path).status == "interrupted"
+# -- the fast encoding (pncli.recorder.wire) against the protobuf runtime ---------------
+
+def _array_values(draw, length):
+    values = draw(st.lists(st.floats(width=64), min_size=length or 0, max_size=(length or 4) + 2))
+    kind = draw(st.sampled_from(["array", "list", "strided", "float32", "int", "none"]))
+    if kind == "list":
+        return values, values
+    if kind == "strided":  # a non-contiguous view
+        a = np.repeat(np.array(values, dtype=float), 2)[::2]
+        return a, values
+    if kind == "float32":
+        with np.errstate(over="ignore"):
+            a = np.array(values, dtype=np.float32)
+        return a, a.astype(float).tolist()
+    if kind == "int":
+        ints = draw(st.lists(st.integers(-2 ** 40, 2 ** 40), max_size=8))
+        return np.array(ints, dtype=np.int64), [float(v) for v in ints]
+    if kind == "none":
+        return None, []
+    return np.array(values, dtype=float), values
+
+
+@st.composite
+def _message(draw, topic):
+    """(t_s, fields for Recorder.log, the same values for the protobuf runtime)."""
+    t = draw(st.floats(0.0, 1e6))
+    fields, plain = {}, {}
+    for name, ftype, comment in SPEC[topic][1]:
+        if name == "t_s" or not draw(st.booleans()) and draw(st.booleans()):
+            continue  # about a quarter of the fields left out
+        if ftype == "double":
+            v = draw(st.floats(width=64))
+            fields[name], plain[name] = (np.float64(v) if draw(st.booleans()) else v), v
+        elif ftype == "int64":
+            v = draw(st.integers(-2 ** 63, 2 ** 63 - 1))
+            fields[name], plain[name] = (np.int64(v) if draw(st.booleans()) else v), v
+        elif ftype == "uint32":
+            v = draw(st.integers(0, 2 ** 32 - 1))
+            fields[name], plain[name] = v, v
+        elif ftype == "bool":
+            v = draw(st.booleans())
+            fields[name], plain[name] = v, v
+        elif ftype == "string":
+            v = draw(st.text(max_size=20))
+            fields[name], plain[name] = v, v
+        else:
+            fields[name], plain[name] = _array_values(draw, array_length(comment))
+    return t, fields, plain
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_fast_encoding_equals_the_protobuf_runtime(data):
+    """Every pncli topic: what the recorder writes parses into the message the protobuf
+    runtime builds from the same values (same bytes once re-serialised; NaN included)."""
+    from pncli.recorder.schemas import TYPES
+    from pncli.recorder.writer import CODECS
+    for topic in SPEC:
+        t, fields, plain = data.draw(_message(topic))
+        cls = TYPES[topic].cls
+        ours = cls.FromString(CODECS[topic].encode(t, **fields))
+        want = cls(t_s=t, **plain)
+        assert ours.SerializeToString() == want.SerializeToString(), topic
+
+
+def test_fast_encoding_refuses_what_the_runtime_refuses(tmp_path):
+    with Recorder(tmp_path / "b.mcap", {}) as rec:
+        for fields in (dict(seq=1.5), dict(seq="3"), dict(seq=True), dict(force_N="1"),
+                       dict(faults=-1), dict(faults=2 ** 32), dict(seq=2 ** 63),
+                       dict(rod_m=np.zeros((2, 3))), dict(rod_m=["a"]), dict(rod_m=3.0),
+                       dict(rod_m=[[1.0]])):
+            with pytest.raises(ValueError, match="/sensors"):
+                rec.log("/sensors", 0.0, **fields)
+        with pytest.raises(ValueError, match="/events"):
+            rec.log("/events", 0.0, text=3)
+        for t in (float("nan"), float("inf"), -1e-9, "0.5", None):
+            with pytest.raises(ValueError):
+                rec.log("/sensors", t, seq=1)
+            with pytest.raises(ValueError):
+                rec.log_pose(t, np.zeros(6))
+        with pytest.raises(ValueError):
+            rec.log_pose(0.0, np.zeros(5))
+        # accepted as the runtime accepts them: None (not set), numpy scalars, lists
+        rec.log("/sensors", 0.0, seq=np.int64(3), force_N=None, rod_m=None, pressure_Pa=[1, 2])
+    (_, msg), = open_record(tmp_path / "b.mcap").messages("/sensors")
+    assert (msg.seq, msg.force_N, list(msg.rod_m), list(msg.pressure_Pa)) == (3, 0.0, [], [1.0, 2.0])
+
+
+def test_pose_encoding_matches_the_rotation_formula(tmp_path):
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from pncli.recorder.rotations import rpy_to_quat
+    rng = np.random.default_rng(3)
+    poses = [np.zeros(6), -np.ones(6), np.array([1e-3, 0, 0, np.pi, -np.pi / 2, 3 * np.pi])]
+    poses += list(rng.normal(scale=2.0, size=(40, 6)))
+    times = [0.0, 1e-9, 0.5] + sorted(rng.uniform(1, 1e5, size=40))
+    path = tmp_path / "p.mcap"
+    with Recorder(path, {}, centre_height_m=CENTRE) as rec:
+        for t, h in zip(times, poses):
+            rec.log_pose(t, h)
+        rec.log_pose(1e5 + 1, [0.0, 0.0, 0.0, np.inf, 0.0, 0.0])  # as numpy: a NaN rotation
+    msgs = list(open_record(path).messages("/tf"))
+    for (t, msg), t_want, h in zip(msgs, times, poses):
+        want = FrameTransform()
+        want.timestamp.FromNanoseconds(round(t_want * 1e9))
+        assert (msg.timestamp.seconds, msg.timestamp.nanos) == (want.timestamp.seconds, want.timestamp.nanos)
+        assert t == round(t_want * 1e9) * 1e-9
+        assert (msg.parent_frame_id, msg.child_frame_id) == ("base", "platform")
+        assert [msg.translation.x, msg.translation.y, msg.translation.z] == [h[0], h[1], h[2] + CENTRE]
+        q = [msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w]
+        np.testing.assert_allclose(q, rpy_to_quat(*h[3:]), rtol=0, atol=1e-15)
+    assert all(np.isnan([msgs[-1][1].rotation.x, msgs[-1][1].rotation.w]))
+
+
+def test_contacts_do_not_share_values(tmp_path):
+    path = tmp_path / "c.mcap"
+    with Recorder(path, {}) as rec:
+        rec.log_contact(0.0, [0.0, 0.0, 0.07], [0.0, 0.0, -2.0])
+        rec.log_contact(0.01, [0.01, 0.0, 0.07], [1.0, 0.0, 0.0])
+    ct = open_record(path).table("/contact")
+    np.testing.assert_array_equal(ct[["point_m_0", "force_N_0", "force_N_2"]].to_numpy(),
+                                  [[0.0, 0.0, -2.0], [0.01, 1.0, 0.0]])
+
+
+def test_flush_makes_everything_logged_readable(tmp_path):
+    path = tmp_path / "f.mcap"
+    rec = _write_ticks(path, 37, chunk_size=DEFAULT_CHUNK_SIZE, finish=False)
+    rec.flush()
+    rd = open_record(path)
+    assert rd.truncated and rd.message_count("/sensors") == 37 and rd.message_count("/tf") == 37
+    rec.log("/sensors", 1.0, seq=37)
+    rec.finish()
+    rd = open_record(path)
+    assert rd.status == "completed" and rd.message_count("/sensors") == 38
+    assert rd.summary["end_t_s"] == 1.0 and rd.summary["message_counts"] == {"/sensors": 38, "/tf": 37}
+
+
+def test_empty_metadata_record_is_kept(tmp_path):
+    Recorder(tmp_path / "e.mcap", {"empty": {}, "run": {"experiment": "e"}}).close()
+    rd = open_record(tmp_path / "e.mcap")
+    assert rd.metadata["empty"] == {} and rd.metadata["run"]["experiment"] == "e"
+
+
+def test_rerun_converts_every_topic(tmp_path):
+    """``rerun mcap convert`` (the CLI of rerun-sdk) reads every channel of a record."""
+    rerun = Path(sys.executable).with_name("rerun")
+    if not rerun.exists():
+        pytest.skip("no rerun CLI next to the interpreter")
+    path = tmp_path / "r.mcap"
+    from pncli.recorder.synthetic import write_demo_record
+    write_demo_record(path, seconds=0.2)
+    out = tmp_path / "r.rrd"
+    res = subprocess.run([str(rerun), "mcap", "convert", "--timeline-type", "duration", str(path),
+                          "-o", str(out)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and out.stat().st_size > 0, res.stderr
+    printed = subprocess.run([str(rerun), "rrd", "print", str(out)], capture_output=True, text=True,
+                             timeout=120).stdout
+    rows = {}
+    for line in printed.splitlines():
+        if line.startswith("Chunk(") and " rows " in line:
+            n, entity = line.split(" with ")[1].split(" rows ")[0], line.rsplit(" - ", 2)[1].strip()
+            rows[entity] = rows.get(entity, 0) + int(n)
+    rd = open_record(path)
+    for topic in rd.topics():  # one row per message, plus one for the channel
+        assert rows.get(topic) == rd.message_count(topic) + 1, (topic, rows)

@@ -1,34 +1,50 @@
 """The MCAP writer: :class:`Recorder`.
 
 One run = one MCAP file, chunked (zstd, ~256 KiB chunks) so that a writer killed with
-SIGKILL loses at most the chunk it was filling.  The file is written without a user
-space buffer: every finished chunk, metadata record and attachment reaches the
-operating system at once.  Every channel is protobuf-encoded with its
-``FileDescriptorSet`` embedded as the schema.  Time stamps (``log_time`` and
+SIGKILL loses at most the chunk it was filling.  Every channel is protobuf-encoded
+with its ``FileDescriptorSet`` embedded as the schema.  Time stamps (``log_time`` and
 ``publish_time``) are the device clock, ``t_s`` in ns.
 
-See docs/record.md for the topics, the metadata records and the crash-safety rules.
+How a message is written, and why it is cheaper than before (about 5 us a message in
+the simulated tick loop instead of ~20; see docs/record.md for the measurements):
+
+- the per-tick messages (pncli topics, ``/tf``) are encoded to protobuf bytes by
+  :mod:`pncli.recorder.wire` (generated from the message descriptors; arrays go as
+  their own bytes) instead of being built with the protobuf runtime (3-6 us each);
+- the MCAP file is written by the Rust MCAP writer of ``foxglove-sdk`` (chunking,
+  compression, message indexes, summary section): one call per message, 0.5-2 us,
+  instead of ~10-20 us in the pure-Python ``mcap`` writer.
+
+The file is an unbuffered ``io.FileIO``: each finished chunk, metadata record and
+attachment reaches the operating system at once, and, since its methods are C code,
+no Python code (so no ``KeyboardInterrupt``) can run while the Rust writer updates
+its state: every message is written whole or not at all.
+
+See docs/record.md for the topics, the metadata records, the crash-safety rules and
+the cost.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
-import contextlib
 import math
 import os
 import signal
+import struct
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
 
 from pncli import __version__
 from pncli.recorder import metadata as md
-from pncli.recorder.rotations import quat_from_x_to, rpy_to_quat
+from pncli.recorder import wire
+from pncli.recorder.rotations import quat_from_x_to
 from pncli.recorder.schemas import TYPES, topic_type
+from pncli.recorder.topics import array_length
 
 __all__ = ["Recorder", "STATUSES", "RECORD_FORMAT", "DEFAULT_CHUNK_SIZE"]
 
@@ -38,16 +54,17 @@ STATUSES = ("completed", "interrupted", "aborted")
 RECORD_FORMAT = "pncli.record/1"
 #: Uncompressed chunk size, bytes: a SIGKILL loses at most this much of the tail.
 DEFAULT_CHUNK_SIZE = 256 * 1024
+#: zstd level of the chunks (level 1: 1.4x faster than the default 3, 1 % larger files).
+ZSTD_LEVEL = 1
 
 _MEDIA_TYPES = {".toml": "application/toml", ".json": "application/json",
                 ".txt": "text/plain", ".csv": "text/csv", ".md": "text/markdown"}
 
-
-#: Signals held back while the MCAP writer updates its state (a KeyboardInterrupt in the
-#: middle of ``add_message`` would leave a message index pointing past the chunk data).
+#: Signals held back while the record is finalised (flush, summary, footer).
 _DEFERRED = (signal.SIGINT, signal.SIGTERM)
-#: Messages buffered before they are handed to the MCAP writer in one go.
-_BATCH = 32
+
+_NDARRAY = np.ndarray
+_T_MAX = wire.T_MAX_S
 
 
 @contextlib.contextmanager
@@ -77,45 +94,73 @@ def _signals_deferred():
             old[sig](sig, None)
 
 
-class _DirectFile:
-    """A write-only file without a user space buffer (each write goes to the OS).
+def _bad_time(t_s) -> ValueError:
+    return ValueError(f"t_s must be finite and in [0, {_T_MAX:g}) s (device clock), got {t_s!r}")
 
-    The MCAP writer buffers messages in memory until a chunk is full and then writes
-    the chunk in a few large writes, so this costs a handful of syscalls per chunk.
+
+class _RecordFile:
+    """The record's file: an unbuffered ``io.FileIO`` handed to the MCAP writer.
+
+    :meth:`close` is what a crash does: nothing more reaches the file (its descriptor
+    is pointed at ``/dev/null``), which keeps what was written so far; the MCAP writer
+    may go on "writing" (e.g. a footer when it is garbage collected) into the void.
     """
 
     def __init__(self, path: Path):
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        self._pos = 0
-
-    def write(self, data) -> int:
-        view = memoryview(data)
-        while view:
-            n = os.write(self._fd, view)
-            view = view[n:]
-            self._pos += n
-        return len(data)
-
-    def tell(self) -> int:
-        return self._pos
-
-    def flush(self) -> None:
-        pass
+        self.raw = open(path, "wb", buffering=0)  # noqa: SIM115 - closed by finish/close
 
     def fsync(self) -> None:
-        os.fsync(self._fd)
+        os.fsync(self.raw.fileno())
 
     def close(self) -> None:
-        if self._fd >= 0:
-            os.close(self._fd)
-            self._fd = -1
+        """Stop the record where it is (no footer, no summary), as if the writer died."""
+        if self.raw.closed:
+            return
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(null, self.raw.fileno())
+        finally:
+            os.close(null)
+
+    def finalised(self) -> None:
+        """Close the file after the MCAP writer finished it."""
+        try:
+            self.fsync()
+        except OSError:
+            pass
+        self.raw.close()
 
 
-def _ns(t_s: float) -> int:
-    ns = round(float(t_s) * 1e9)
-    if ns < 0 or not math.isfinite(t_s):
-        raise ValueError(f"t_s must be finite and >= 0 (device clock), got {t_s!r}")
-    return ns
+class _RuntimeCodec:
+    """Fallback for a message the fast encoder does not handle: the protobuf runtime."""
+
+    def __init__(self, cls):
+        self.cls = cls
+
+    def encode(self, t_s, **fields) -> bytes:
+        if not 0.0 <= t_s < _T_MAX:
+            raise _bad_time(t_s)
+        for k, v in fields.items():  # upb copies lists much faster than numpy arrays
+            if isinstance(v, np.ndarray):
+                fields[k] = v.tolist()
+            elif isinstance(v, np.generic):
+                fields[k] = v.item()
+        return self.cls(t_s=float(t_s), **fields).SerializeToString()
+
+    def bind(self, log, count, last):
+        def write(t_s, fields):
+            data = self.encode(t_s, **fields)
+            ns = round(t_s * 1e9)
+            if ns > last[0]:
+                last[0] = ns
+            count[0] += 1
+            log(data, ns)
+        return write
+
+
+#: topic -> codec (``encode`` and ``bind``, see :class:`pncli.recorder.wire.FlatCodec`).
+CODECS = {topic: wire.flat_codec(tt.cls, {n: array_length(c) for n, _, c in tt.fields})
+          or _RuntimeCodec(tt.cls) for topic, tt in TYPES.items() if tt.fields}
 
 
 class Recorder:
@@ -154,6 +199,9 @@ class Recorder:
     def __init__(self, path, metadata: dict | None = None, attachments: dict | None = None, *,
                  centre_height_m: float = 0.0, chunk_size: int = DEFAULT_CHUNK_SIZE,
                  compression: str = "zstd", arrow_m_per_N: float = 0.005):
+        import foxglove
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
         self.path = Path(path)
         self.centre_height_m = float(centre_height_m)
         self.arrow_m_per_N = float(arrow_m_per_N)
@@ -161,13 +209,15 @@ class Recorder:
         self.summary: dict = {}
         self.finished = False
         self.status: str | None = None
-        self._channels: dict[str, int] = {}
-        self._seq: dict[str, int] = {}
-        self._pending: list[tuple] = []
-        self._last_t_s = 0.0
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                "none": CompressionType.NONE}.get(compression)
-        if comp is None:
+        #: topic -> [[message count], channel, log function of the channel]
+        self._channels: dict[str, list] = {}
+        #: topic -> bound writer of a pncli topic (encodes, counts, logs)
+        self._writers: dict = {}
+        self._last = [0]  # largest log time so far, ns
+        self._pose = None  # the /tf writer, once the channel exists
+        self._contact = None
+        comp = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
+        if compression not in comp:
             raise ValueError(f"compression must be zstd, lz4 or none, got {compression!r}")
         meta = dict(metadata or {})
         run = dict(meta.pop("run", {}) or {})
@@ -182,51 +232,62 @@ class Recorder:
                 raise TypeError(f"metadata record {name!r} must be a dict, got {type(record).__name__}")
             records[str(name)] = md.encode(record)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = _DirectFile(self.path)
-        self._writer = Writer(self._file, chunk_size=int(chunk_size), compression=comp)
-        self._writer.start(profile="", library=f"pncli/{__version__}")
-        for name, record in records.items():
-            self._writer.add_metadata(name, record)
-        now = time.time_ns()
-        for name, data in (attachments or {}).items():
-            if isinstance(data, str):
-                data = data.encode("utf-8")
-            media = _MEDIA_TYPES.get(Path(name).suffix.lower(), "application/octet-stream")
-            self._writer.add_attachment(create_time=now, log_time=0, name=str(name),
-                                        media_type=media, data=bytes(data))
+        self._foxglove = foxglove
+        self._file = _RecordFile(self.path)
+        try:
+            self._context = foxglove.Context()
+            options = MCAPWriteOptions(
+                compression=comp[compression], chunk_size=int(chunk_size), profile="",
+                compression_level=ZSTD_LEVEL if compression == "zstd" else 0,
+                compression_threads=0, disable_seeking=True)
+            self._writer = foxglove.open_mcap(self._file.raw, context=self._context,
+                                              writer_options=options)
+            for name, record in records.items():
+                # the MCAP writer skips an empty record: keep it (it decodes to {})
+                self._writer.write_metadata(name, record or {md.JSON_KEYS: "[]"})
+            now = time.time_ns()
+            for name, data in (attachments or {}).items():
+                if isinstance(data, str):
+                    data = data.encode("utf-8")
+                media = _MEDIA_TYPES.get(Path(name).suffix.lower(), "application/octet-stream")
+                self._writer.attach(log_time=0, create_time=now, name=str(name), media_type=media,
+                                    data=bytes(data))
+            self._writer.flush()  # the metadata and attachments reach the OS before any data
+        except BaseException:
+            self._file.close()
+            raise
 
     # -- channels -----------------------------------------------------------------
-    def _channel(self, topic: str) -> int:
-        cid = self._channels.get(topic)
-        if cid is None:
-            tt = topic_type(topic)
-            with _signals_deferred():
-                sid = self._writer.register_schema(tt.schema_name, "protobuf", tt.schema_data)
-                cid = self._writer.register_channel(topic, "protobuf", sid)
-            self._channels[topic] = cid
-            self._seq[topic] = 0
-        return cid
-
-    def _drain(self) -> None:
-        """Hand the pending messages to the MCAP writer (signals deferred)."""
-        with _signals_deferred():
-            pending, self._pending = self._pending, []
-            add = self._writer.add_message
-            for args in pending:
-                add(*args)
-
-    def _write(self, topic: str, ns: int, msg) -> None:
+    def _channel(self, topic: str) -> list:
         if self.finished:
             raise RuntimeError(f"record {self.path} is already finished")
-        cid = self._channel(topic)
-        seq = self._seq[topic]
-        self._seq[topic] = seq + 1
-        # one append is atomic for a KeyboardInterrupt; the MCAP writer's update is not,
-        # so messages go to it in batches with SIGINT/SIGTERM held back
-        self._pending.append((cid, ns, msg.SerializeToString(), ns, seq))
-        if len(self._pending) >= _BATCH:
-            self._drain()
-        self._last_t_s = max(self._last_t_s, ns * 1e-9)
+        tt = topic_type(topic)
+        fg = self._foxglove
+        with _signals_deferred():
+            ch = fg.Channel(topic, message_encoding="protobuf", context=self._context,
+                            schema=fg.Schema(name=tt.schema_name, encoding="protobuf", data=tt.schema_data))
+            entry = self._channels[topic] = [[0], ch, ch.base.log]
+        return entry
+
+    def _bind(self, topic: str):
+        """The writer of a pncli topic (first message on it: its channel is created)."""
+        codec = CODECS.get(topic)
+        if codec is None:
+            if topic in TYPES:
+                raise ValueError(f"{topic} has a Foxglove schema; use log_pose / log_contact")
+            topic_type(topic)  # raises with the list of topics
+        entry = self._channels.get(topic) or self._channel(topic)
+        write = self._writers[topic] = codec.bind(entry[2], entry[0], self._last)
+        return write
+
+    def _put(self, topic: str, ns: int, data: bytes) -> None:
+        entry = self._channels.get(topic) or self._channel(topic)
+        if ns > self._last[0]:
+            self._last[0] = ns
+        # count first, with no call before the write: a KeyboardInterrupt (raised only
+        # after a call returns) cannot fall between them
+        entry[0][0] += 1
+        entry[2](data, ns)
 
     # -- logging ------------------------------------------------------------------
     def log(self, topic: str, t_s: float, **fields) -> None:
@@ -245,24 +306,13 @@ class Recorder:
         Raises
         ------
         ValueError
-            Unknown topic or field, negative time.
+            Unknown topic or field, value of the wrong type, negative time.
         """
-        tt = TYPES.get(topic)
-        if tt is None or not tt.fields:
-            if topic in TYPES:
-                raise ValueError(f"{topic} has a Foxglove schema; use log_pose / log_contact")
-            topic_type(topic)  # raises with the list of topics
-        ns = _ns(t_s)
-        for k, v in fields.items():  # upb copies lists much faster than numpy arrays
-            if isinstance(v, np.ndarray):
-                fields[k] = v.tolist()
-            elif isinstance(v, np.generic):
-                fields[k] = v.item()
+        write = self._writers.get(topic) or self._bind(topic)
         try:
-            msg = tt.cls(t_s=float(t_s), **fields)
-        except (ValueError, TypeError) as e:
+            write(t_s, fields)
+        except (TypeError, ValueError, OverflowError, struct.error) as e:
             raise ValueError(f"{topic}: {e}") from None
-        self._write(topic, ns, msg)
 
     def log_pose(self, t_s: float, h) -> None:
         """Log the platform pose on ``/tf`` (``foxglove.FrameTransform``, ``base`` -> ``platform``).
@@ -275,18 +325,14 @@ class Recorder:
             Hand vector ``[x, y, z, roll, pitch, yaw]`` (m, rad); the translation is
             ``[x, y, z + centre_height_m]``, the rotation ``Rz(yaw) Ry(pitch) Rx(roll)``.
         """
-        ns = _ns(t_s)
-        h = np.asarray(h, dtype=float).reshape(6)
-        msg = TYPES["/tf"].cls()
-        msg.timestamp.FromNanoseconds(ns)
-        msg.parent_frame_id = "base"
-        msg.child_frame_id = "platform"
-        tr = msg.translation
-        tr.x, tr.y, tr.z = float(h[0]), float(h[1]), float(h[2]) + self.centre_height_m
-        q = rpy_to_quat(h[3], h[4], h[5])
-        ro = msg.rotation
-        ro.x, ro.y, ro.z, ro.w = (float(v) for v in q)
-        self._write("/tf", ns, msg)
+        write = self._pose
+        if write is None:
+            entry = self._channels.get("/tf") or self._channel("/tf")
+            write = self._pose = wire.pose_writer(entry[2], entry[0], self._last, self.centre_height_m)
+        try:
+            write(t_s, h)
+        except TypeError as e:
+            raise ValueError(f"/tf: {e}") from None
 
     def log_contact(self, t_s: float, point_m, force_N) -> None:
         """Log the finger contact on ``/contact`` as an arrow (``foxglove.SceneUpdate``).
@@ -305,41 +351,56 @@ class Recorder:
         force_N : array_like, shape (3,)
             Force applied to the platform, base frame, N.
         """
-        ns = _ns(t_s)
+        try:
+            ok = 0.0 <= t_s < _T_MAX
+        except TypeError:
+            ok = False
+        if not ok:
+            raise _bad_time(t_s)
         p = np.asarray(point_m, dtype=float).reshape(3)
         f = np.asarray(force_N, dtype=float).reshape(3)
-        length = float(np.linalg.norm(f)) * self.arrow_m_per_N
-        tail = p - f * self.arrow_m_per_N
-        msg = TYPES["/contact"].cls()
-        ent = msg.entities.add()
+        msg = self._contact
+        if msg is None:  # one message, built once, refilled for every contact
+            msg = self._contact = TYPES["/contact"].cls()
+            ent = msg.entities.add()
+            ent.frame_id = "base"
+            ent.id = "contact"
+            ent.metadata.add(key="point_m")
+            ent.metadata.add(key="force_N")
+            arrow = ent.arrows.add()
+            arrow.head_diameter = 0.004
+            arrow.shaft_diameter = 0.0015
+            arrow.color.r, arrow.color.g, arrow.color.b, arrow.color.a = 0.9, 0.15, 0.1, 1.0
+        ent = msg.entities[0]
+        ns = round(t_s * 1e9)
         ent.timestamp.FromNanoseconds(ns)
-        ent.frame_id = "base"
-        ent.id = "contact"
-        ent.metadata.add(key="point_m", value=json.dumps(p.tolist()))
-        ent.metadata.add(key="force_N", value=json.dumps(f.tolist()))
-        arrow = ent.arrows.add()
+        ent.metadata[0].value = json.dumps(p.tolist())
+        ent.metadata[1].value = json.dumps(f.tolist())
+        px, py, pz = p.tolist()
+        fx, fy, fz = f.tolist()
+        scale = self.arrow_m_per_N
+        length = math.sqrt(fx * fx + fy * fy + fz * fz) * scale
+        arrow = ent.arrows[0]
         pos = arrow.pose.position
-        pos.x, pos.y, pos.z = (float(v) for v in tail)
+        pos.x, pos.y, pos.z = px - fx * scale, py - fy * scale, pz - fz * scale
         ori = arrow.pose.orientation
-        ori.x, ori.y, ori.z, ori.w = (float(v) for v in quat_from_x_to(f))
+        ori.x, ori.y, ori.z, ori.w = quat_from_x_to(f).tolist()
         head = min(0.3 * length, 0.004)
         arrow.head_length = head
         arrow.shaft_length = length - head
-        arrow.head_diameter = 0.004
-        arrow.shaft_diameter = 0.0015
-        arrow.color.r, arrow.color.g, arrow.color.b, arrow.color.a = 0.9, 0.15, 0.1, 1.0
-        self._write("/contact", ns, msg)
+        self._put("/contact", ns, msg.SerializeToString())
 
     def event(self, t_s: float, text: str) -> None:
         """Log a text event on ``/events`` (phase change, warning, abort reason)."""
         self.log("/events", t_s, text=str(text))
 
     def flush(self) -> None:
-        """Close the chunk being filled and hand it to the OS (costs compression ratio)."""
+        """Close the chunk being filled and hand it to the OS (costs compression ratio).
+
+        Everything logged so far is then readable by ``open_record``.
+        """
         if not self.finished:
-            self._drain()
-            with _signals_deferred():
-                self._writer.flush()
+            self._writer.flush()
 
     # -- finishing ----------------------------------------------------------------
     def finish(self, summary: dict | None = None, status: str = "completed", reason: str = "") -> None:
@@ -363,26 +424,31 @@ class Recorder:
             return
         if status not in STATUSES:
             raise ValueError(f"status must be one of {', '.join(STATUSES)}, got {status!r}")
-        self.finished = True
-        self.status = status
-        record = dict(self.summary)
-        record.update(summary or {})
-        record["status"] = status
-        record["reason"] = str(reason)
-        record.setdefault("end_t_s", self._last_t_s)
-        record.setdefault("message_counts", dict(self._seq))
+        done = False
         try:
-            self._drain()
             with _signals_deferred():
+                self.finished = True
+                self.status = status
+                channels, self._channels, self._writers = self._channels, {}, {}
+                self._pose = None
+                record = dict(self.summary)
+                record.update(summary or {})
+                record["status"] = status
+                record["reason"] = str(reason)
+                record.setdefault("end_t_s", self._last[0] * 1e-9)
+                record.setdefault("message_counts", {t: e[0][0] for t, e in channels.items() if e[0][0]})
+                encoded = md.encode(record)
                 self._writer.flush()  # the last chunk goes before the summary record
-                self._writer.add_metadata("summary", md.encode(record))
-                self._writer.finish()
-                try:
-                    self._file.fsync()
-                except OSError:
-                    pass
+                self._writer.write_metadata("summary", encoded)
+                self._writer.close()
+                done = True
+                for entry in channels.values():
+                    entry[1].close()
         finally:
-            self._file.close()
+            if done:
+                self._file.finalised()
+            else:
+                self._file.close()
 
     def close(self) -> None:
         """Finish with :attr:`summary` and status ``completed`` if not finished yet."""
@@ -400,7 +466,10 @@ class Recorder:
             self.finish(status="aborted", reason=str(exc) or exc_type.__name__)
         return False
 
-    def __del__(self):  # a forgotten recorder still closes its file descriptor
+    def __del__(self):  # a forgotten recorder: the record stays as a crash leaves it
         f = getattr(self, "_file", None)
         if f is not None and not getattr(self, "finished", True):
-            f.close()
+            try:
+                f.close()
+            except Exception:  # noqa: BLE001 - interpreter shutdown
+                pass
