@@ -222,7 +222,7 @@ def test_fault_plan_from_toml(tmp_path):
     ("[[events]]\ntick = 3\nkind = \"explode\"\n", "unknown event kind"),
     ("colour = 1\n", "unknown key 'colour'"),
     ("[[events]]\nkind = \"stall\"\n", "malformed"),
-    ("seed = [", "cannot read"),
+    ("seed = [", "not valid TOML"),
 ])
 def test_bad_fault_plans_are_one_line_config_errors(tmp_path, text, match):
     p = tmp_path / "plan.toml"

@@ -42,10 +42,10 @@ Example plan::
 from __future__ import annotations
 
 import random
-import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from pncli.config.schema import load_toml
 from pncli.errors import ConfigError
 
 __all__ = ["FRAME_FAULTS", "EVENT_KINDS", "FaultEvent", "FaultPlan", "FaultRecord", "FaultInjector",
@@ -135,12 +135,9 @@ class FaultPlan:
 def load_fault_plan(path: str | Path) -> FaultPlan:
     """Read a fault plan TOML file (one-line :class:`~pncli.errors.ConfigError` if malformed)."""
     p = Path(path)
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: fault plan not found") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
-        raise ConfigError(f"{p}: cannot read fault plan: {e}") from None
+    if not p.is_file():
+        raise ConfigError(f"{p}: fault plan not found")
+    doc = load_toml(p)
     return FaultPlan.from_dict(doc, str(p))
 
 

@@ -32,18 +32,8 @@ from pncli.plant.params import RigParams
 __all__ = ["integrate_reference", "default_atol", "closed_loop_duties", "impact_duties", "simulate_fast",
            "pose_errors"]
 
-#: Typical magnitude of each state (for the absolute tolerance ``atol = rtol * scale``).
-_SCALE = np.concatenate([
-    np.full(3, 1e-2),    # position, m
-    np.full(3, 1e-1),    # angles, rad
-    np.full(3, 1e-1),    # velocity, m/s
-    np.full(3, 1.0),     # angular velocity, rad/s
-    np.full(6, 5e-9),    # air mass, kg
-    np.full(6, 300.0),   # temperature, K
-    np.full(6, 2e-5),    # bristle deflection, m
-    [1e-3, 1e-1],        # finger position, velocity
-    np.full(12, 1e-8),   # cumulative masses, kg
-])
+#: Typical magnitude of each state: the fast integrator's (``atol = rtol * scale``).
+_SCALE = core.STATE_SCALE
 
 
 def default_atol(rtol: float) -> np.ndarray:

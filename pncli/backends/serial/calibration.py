@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from pncli.backends.serial.messages import HelloAck, Sample
+from pncli.config.schema import load_toml
 from pncli.errors import ConfigError
 
 __all__ = ["Calibration", "load_calibration", "save_calibration"]
@@ -117,12 +117,9 @@ def load_calibration(path: str | Path) -> Calibration:
         One line naming the file and the key, if the file is missing or malformed.
     """
     p = Path(path)
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: calibration file not found") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
-        raise ConfigError(f"{p}: cannot read calibration: {e}") from None
+    if not p.is_file():
+        raise ConfigError(f"{p}: calibration file not found")
+    doc = load_toml(p)
     vals = {}
     for sec, gain_key, n in _SECTIONS:
         tab = doc.get(sec)
