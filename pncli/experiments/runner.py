@@ -206,8 +206,9 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
         rec.event(ctx.session.t_s if ctx.session else 0.0, f"{status}: {reason}")
     rec.flush()
     metrics, checks = {}, []
+    reader = None
     try:
-        reader = open_record(rec_path)
+        reader = open_record(rec_path)  # every message is in complete chunks after the flush
         metrics, checks = exp.analyse(reader) if status == "completed" else ({}, [])
     except Exception as exc:  # noqa: BLE001
         if status == "completed":
@@ -237,8 +238,8 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     summary.update(ctx.notes)
     rec.finish(json.loads(json.dumps(summary, default=_json_default)), status=status, reason=reason)
     figs = []
-    if status == "completed":
-        reader = open_record(rec_path)
+    if status == "completed" and reader is not None:
+        # the same messages the analysis read: the figures need no second pass over the file
         figs = [str(p) for p in exp.figures(reader, run_dir)]
     summary["figures"] = figs
     _write_summary(run_dir, summary)
