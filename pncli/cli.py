@@ -7,7 +7,6 @@ traceback.  ``pncli run EXPERIMENT`` follows the run contract of
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 

@@ -1,7 +1,6 @@
 """Parameter and experiment files: bad input is refused with the key and the file named."""
 
 import math
-from pathlib import Path
 
 import pytest
 

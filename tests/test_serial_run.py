@@ -1,8 +1,6 @@
 """`pncli run step-response --backend serial` against the emulator in lock-step: same experiment."""
 
-import json
 
-import pytest
 
 from pncli.emulator import DeviceModel, Emulator, PtyTransport
 from pncli.experiments.registry import get_experiment

@@ -17,8 +17,7 @@ The experiment file has three tables: ``[parameters]`` (the ``Params``), ``[refe
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np

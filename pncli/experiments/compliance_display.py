@@ -13,7 +13,6 @@ continuous when the estimate appears.  After release, K keeps the last estimate'
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path

@@ -10,7 +10,6 @@ import datetime as _dt
 import json
 from pathlib import Path
 
-import numpy as np
 
 from pncli.experiments.registry import RUN_ALL_ORDER
 

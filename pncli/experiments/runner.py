@@ -157,7 +157,7 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     }
     if ctx.calibration is not None:
         meta["calibration"] = ctx.calibration
-    attachments = {f"experiment.toml": efile.text, "rig.toml": Path(rig_path).read_text(),
+    attachments = {"experiment.toml": efile.text, "rig.toml": Path(rig_path).read_text(),
                    "controller.toml": Path(cp_path).read_text()}
     if opts.calibration:
         attachments["calibration.toml"] = Path(opts.calibration).read_text()

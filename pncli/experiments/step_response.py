@@ -98,8 +98,6 @@ class StepResponse(Experiment):
             return h
 
         s.rec.event(0.0, "lift to home")
-        for a, ts in sched:
-            pass
         n = int(round(t_end / ctx.cp.period_s))
         s.run(n, ref)
 

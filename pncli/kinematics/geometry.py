@@ -11,7 +11,6 @@ extended one.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 

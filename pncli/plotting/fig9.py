@@ -20,7 +20,7 @@ def plot_fig9a(r: dict, out_dir: Path, run: dict, p) -> Path:
     """
     f = r["f"]
     fd = np.geomspace(f.min() / 1.5, f.max() * 1.5, 300)
-    fit, mfit = r["fit"], r["mfit"]
+    fit = r["fit"]
     curves = [
         (eq4_impedance(fd, r["cp"]), "k:", 1.6,
          f"Eq. 4 (controller: m_n {r['cp'].m_n_kg:g} kg, b_n {r['cp'].b_n_N_s_per_m:g} N s/m, "

@@ -7,7 +7,6 @@ import itertools
 import math
 from dataclasses import dataclass
 
-import numpy as np
 
 from pncli.errors import PncliError
 
