@@ -186,6 +186,13 @@ class ForceEstimation(Experiment):
                                                           "peak_N", "gain")} for n, s in segs.items()}
         metrics["impedance"] = {k: cal.get(k) for k in ("source", "K_i", "T2_s", "T1_s", "path", "fmin_hz",
                                                         "fmax_hz")}
+        # over the whole run (both segments), as the issue defines them; the checks stay per segment
+        sensor = np.concatenate([s["sensor"] for s in segs.values()])
+        estimate = np.concatenate([s["estimate"] for s in segs.values()])
+        t_all = np.concatenate([s["t"] for s in segs.values()])
+        metrics["rms_err_pct_of_peak"] = float(np.sqrt(np.mean((estimate - sensor) ** 2))
+                                               / np.max(np.abs(sensor)) * 100)
+        metrics["lag_ms"] = 1e3 * cross_correlation_lag(sensor, estimate, float(np.median(np.diff(t_all))))
         lim = self.file.checks
         checks = [Check(f"{n}.rms_err_pct_of_peak", s["rms_err_pct_of_peak"], lim.get("rms_err_pct_of_peak", 10.0))
                   for n, s in segs.items()]
