@@ -102,7 +102,7 @@ class PositionController:
         self.h = fk.h
         self._l_prev = l.copy()
         AP = self.cp.area_m2 * sample.pressure_Pa
-        self.Q.reset(AP - self._known_force(l, self.h, K.hand_jacobian(self.h, self.geo.base, self.geo.plat)))
+        self.Q.reset(AP - self._known_force(l, self.h))
         self.QN.reset(np.zeros(6))
         self.C2.reset(np.zeros(6))
         self.C1.reset(np.zeros(6))
@@ -123,12 +123,12 @@ class PositionController:
                 hi = mid
         return h_d * lo
 
-    def _known_force(self, l, h, J) -> np.ndarray:
+    def _known_force(self, l, h) -> np.ndarray:
         """The link forces the controller knows (return spring + the platform's weight), fed forward."""
         cp = self.cp
-        return cp.spring_preload_N + cp.spring_rate_N_per_m * l + self._gravity_links(h, J)
+        return cp.spring_preload_N + cp.spring_rate_N_per_m * l + self._gravity_links(h)
 
-    def _gravity_links(self, h, J) -> np.ndarray:
+    def _gravity_links(self, h) -> np.ndarray:
         """Axial link forces that carry the platform's weight at pose ``h`` (known part, fed forward).
 
         From the nominal platform mass and centre of mass (CAD): ``f = J_t^-T W_g`` with ``W_g``
@@ -137,14 +137,7 @@ class PositionController:
         cp = self.cp
         if cp.platform_mass_kg <= 0:
             return np.zeros(6)
-        R = K.rot_rpy(h[3], h[4], h[5])
-        c = R[:, 2] * cp.platform_com_above_centre_m
-        Fg = np.array([0.0, 0.0, -cp.platform_mass_kg * 9.81])
-        Wg = np.concatenate([Fg, np.cross(c, Fg)])
-        E = K.rpy_rate_matrix(h[3], h[4], h[5])
-        Jt = J.copy()
-        Jt[:, 3:] = J[:, 3:] @ np.linalg.inv(E)   # twist Jacobian from Eq. 2's
-        return np.linalg.solve(Jt.T, -Wg)
+        return self.geo.weight_link_forces(h, cp.platform_mass_kg, cp.platform_com_above_centre_m, 9.81)
 
     def _pressure_loop(self, p_cmd, p_meas):
         """G_p: valve inverse feed-forward plus PI on the pressure error, anti-windup.
@@ -193,7 +186,7 @@ class PositionController:
         v = (l - self._l_prev) / cp.period_s
         self._l_prev = l.copy()
         AP = cp.area_m2 * sample.pressure_Pa
-        f_known = self._known_force(l, h, J)
+        f_known = self._known_force(l, h)
         dob = self.Q.step(AP - f_known) - self.QN.step(v)
         p_ff = self.C2.step(sld)
         p_cmd = np.clip(p_ff + (dob + f_known) / cp.area_m2, 0.0, cp.supply_gauge_Pa)

@@ -156,6 +156,19 @@ class StewartGeometry:
                 f"(tolerance {tol_m:g} m)")
         return FKResult(h, int(it), float(res), bool(ok))
 
+    def weight_link_forces(self, h, mass_kg: float, com_above_centre_m: float, g_m_per_s2: float) -> np.ndarray:
+        """Axial link forces (N, extending positive) that carry a platform's weight at pose ``h``.
+
+        ``f = J_t⁻ᵀ (−W_g)`` with ``W_g`` the weight's wrench about the compliance centre, the
+        centre of mass ``com_above_centre_m`` above it in the platform frame.
+        """
+        h = np.asarray(h, float)
+        _, n, r = K.leg_vectors(h, self.base, self.plat)
+        Jt = K.twist_jacobian(n, r)
+        c = K.rot_rpy(h[3], h[4], h[5])[:, 2] * com_above_centre_m
+        Fg = np.array([0.0, 0.0, -mass_kg * g_m_per_s2])
+        return np.linalg.solve(Jt.T, -np.concatenate([Fg, np.cross(c, Fg)]))
+
     def jtj(self, h=None) -> np.ndarray:
         J = self.jacobian(np.zeros(6) if h is None else h)
         return J.T @ J

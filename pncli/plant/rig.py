@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from pncli.kinematics._kernels import rot_rpy, rpy_rate_matrix
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant import core
 from pncli.plant.params import RigParams
@@ -107,19 +108,9 @@ class SimulatedRig:
 
     def static_holding_pressure(self, h) -> np.ndarray:
         """Gauge pressures (Pa) that hold pose ``h`` at rest (springs and gravity, no friction)."""
-        J = self.geometry.jacobian(h)
-        E = np.eye(6)
-        from pncli.kinematics._kernels import leg_vectors, twist_jacobian
-        L, n, r = leg_vectors(np.asarray(h, float), self._base, self._plat)
-        Jt = twist_jacobian(n, r)
-        del J, E
         pl = self.rig.platform
-        R = __import__("pncli.kinematics._kernels", fromlist=["rot_rpy"]).rot_rpy(h[3], h[4], h[5])
-        c = R[:, 2] * pl.com_above_centre_m
-        Fg = np.array([0.0, 0.0, -pl.mass_kg * pl.gravity_m_per_s2])
-        Wg = np.concatenate([Fg, np.cross(c, Fg)])
-        f_leg = np.linalg.solve(Jt.T, -Wg)  # axial forces the legs must provide
-        l = L - self._L0
+        f_leg = self.geometry.weight_link_forces(h, pl.mass_kg, pl.com_above_centre_m, pl.gravity_m_per_s2)
+        l = self.geometry.inverse(h)
         spring = self.rig.spring.preload_N + self.rig.spring.rate_N_per_m * l
         return (f_leg + spring) / self.rig.cylinder.area_m2
 
@@ -136,7 +127,6 @@ class SimulatedRig:
             return
         u = shell_normal(contact.alpha_rad, contact.beta_rad)
         cs = self.rig.platform.shell_radius_m * u  # platform frame
-        from pncli.kinematics._kernels import rot_rpy
         h = self.x[0:6]
         R = rot_rpy(h[3], h[4], h[5])
         p0 = h[0:3] + R @ cs
@@ -201,7 +191,6 @@ class SimulatedRig:
         """Ground truth now (record and evaluation only; a real rig has none of it)."""
         rod, rodv, pg, fpad, cp = self._aux()
         h = self.x[0:6].copy()
-        from pncli.kinematics._kernels import rpy_rate_matrix
         E = rpy_rate_matrix(h[3], h[4], h[5])
         hdot = np.concatenate([self.x[6:9], np.linalg.solve(E, self.x[9:12])])
         return {
