@@ -114,14 +114,7 @@ class PositionController:
         m = self.cp.stroke_margin_m
         if self.geo.in_stroke(h_d, m):
             return h_d
-        lo, hi = 0.0, 1.0
-        for _ in range(30):
-            mid = 0.5 * (lo + hi)
-            if self.geo.in_stroke(h_d * mid, m):
-                lo = mid
-            else:
-                hi = mid
-        return h_d * lo
+        return h_d * self.geo.ray_limit(h_d, m, 1.0, iterations=30)
 
     def _known_force(self, l, h) -> np.ndarray:
         """The link forces the controller knows (return spring + the platform's weight), fed forward."""

@@ -177,21 +177,24 @@ class StewartGeometry:
         l = self.inverse(h)
         return bool(np.all(l >= margin_m) and np.all(l <= self.stroke_m - margin_m))
 
+    def ray_limit(self, direction, margin_m: float = 0.0, s_max: float = 1.0, iterations: int = 60) -> float:
+        """Largest ``s`` in ``[0, s_max]`` with ``s * direction`` inside the stroke (bisection from home)."""
+        d = np.asarray(direction, float)
+        lo, hi = 0.0, float(s_max)
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            if self.in_stroke(d * mid, margin_m):
+                lo = mid
+            else:
+                hi = mid
+        return lo
+
     def axis_range(self, axis: int, margin_m: float = 0.0) -> tuple[float, float]:
         """Reachable range of one hand-vector axis alone (others 0), rods inside the stroke."""
-        out = []
-        for sign in (-1.0, 1.0):
-            lo, hi = 0.0, 0.05 if axis < 3 else 1.0
-            e = np.zeros(6)
-            for _ in range(60):
-                mid = 0.5 * (lo + hi)
-                e[axis] = sign * mid
-                if self.in_stroke(e, margin_m):
-                    lo = mid
-                else:
-                    hi = mid
-            out.append(sign * lo)
-        return out[0], out[1]
+        e = np.zeros(6)
+        e[axis] = 1.0
+        s_max = 0.05 if axis < 3 else 1.0
+        return -self.ray_limit(-e, margin_m, s_max), self.ray_limit(e, margin_m, s_max)
 
     def summary(self) -> dict:
         """What ``pncli geometry`` prints: ``J^T J`` beside Eq. 9, centre, ranges (SI)."""
