@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import shutil
 import subprocess
 import sys
@@ -264,8 +265,11 @@ def test_replay_connect_streams_to_a_running_viewer(demo, tmp_path):
     import socket
     import time
     port = _free_port()
+    # its own process group: the `rerun` script starts the viewer binary as a child, which a
+    # kill of the script alone would leave running
     server = subprocess.Popen([RERUN, "--serve-grpc", "--port", str(port)], env=ENV,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              start_new_session=True)
     try:
         deadline = time.monotonic() + 15
         while time.monotonic() < deadline:
@@ -280,5 +284,5 @@ def test_replay_connect_streams_to_a_running_viewer(demo, tmp_path):
         assert code == 0, text
         assert elapsed >= 2.0 / 8 - 0.05  # paced: 2 s of record at 8x takes >= 0.25 s
     finally:
-        server.kill()
+        os.killpg(server.pid, signal.SIGKILL)
         server.wait()
