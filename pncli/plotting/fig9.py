@@ -36,7 +36,8 @@ def plot_fig9a(r: dict, out_dir: Path, run: dict, p) -> Path:
         curves.insert(2, (eq17_impedance(fd, cal.K_i, cal.T2_s, cal.T1_s), "C2-", 0.9,
                           f"Eq. 17 fitted {f.min():g}-{p.cal_fmax_hz:g} Hz (calibration): K_i {cal.K_i:.3g}, "
                           f"T_2 {cal.T2_s:.3g} s ({cal.rms_db:.2g} dB rms)"))
-    fig, axs = plt.subplots(3, 1, figsize=(6.4, 7.0), sharex=True, gridspec_kw={"height_ratios": [3, 2, 1]})
+    fig, axs = plt.subplots(3, 1, figsize=(6.4, 7.0), sharex=True, gridspec_kw={"height_ratios": [3, 2, 1]},
+                            layout="constrained")
     for I, style, lw, lab in curves:
         axs[0].loglog(fd, np.abs(I), style, lw=lw, label=lab)
         axs[1].semilogx(fd, np.degrees(np.angle(I)), style, lw=lw)
@@ -56,7 +57,6 @@ def plot_fig9a(r: dict, out_dir: Path, run: dict, p) -> Path:
     axs[2].set_ylabel("coherence")
     axs[2].set_xlabel("frequency [Hz]")
     axs[0].legend(fontsize=6.5, loc="upper right")
-    fig.tight_layout(rect=(0, 0, 1, 0.96))
     fig.suptitle(f"Fig. 9(a) impedance of link {p.link}: multisine {p.rms_N:g} N rms, {r['F'].size * r['dt']:.0f} s "
                  f"analysed — backend {run.get('backend', '?')}, seed {run.get('seed', '?')}", fontsize=8.5)
     return Path(save(fig, Path(out_dir) / "fig9a_impedance.png"))
@@ -79,5 +79,4 @@ def plot_fig9b(segs: dict, out_dir: Path, run: dict, cal: dict, link: str) -> Pa
         "Eq. 17 fitted to Eq. 4 of the controller"
     fig.suptitle(f"Fig. 9(b) force estimation — I_mp: {src} (K_i {cal['K_i']:.3g}, T_2 {cal['T2_s']:.3g} s, "
                  f"T_1 {cal['T1_s']:g} s); backend {run.get('backend', '?')}", fontsize=8)
-    fig.tight_layout(rect=(0, 0, 1, 0.96))
     return Path(save(fig, Path(out_dir) / "fig9b_force_estimation.png"))
