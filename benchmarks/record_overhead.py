@@ -21,7 +21,9 @@ spinning on the second core makes the loop time noisier.
 
 ``--run EXPERIMENT`` measures a whole ``pncli run EXPERIMENT`` instead (in this
 process, into a temporary folder): its wall time and the time spent in the
-recorder's methods (constructor, logging, ``flush``, ``finish``).
+recorder's methods (constructor, logging, ``flush``, ``finish``) and in the per-tick
+writer it makes (:meth:`~pncli.recorder.Recorder.tick_writer`, which the loop logs
+through).
 
 Usage::
 
@@ -57,8 +59,15 @@ __all__ = ["NullRecorder", "TimedRecorder", "run_loop", "measure", "measure_run"
 _perf = time.perf_counter
 
 
+def _nothing(*args, **fields):
+    pass
+
+
 class NullRecorder:
     """Takes the recorder's calls and does nothing (the loop without recording)."""
+
+    def tick_writer(self, messages):
+        return _nothing
 
     def log(self, topic, t_s, **fields):
         pass
@@ -78,6 +87,15 @@ class TimedRecorder:
 
     def __init__(self, inner):
         self.inner, self.seconds = inner, 0.0
+
+    def tick_writer(self, messages):
+        write = self.inner.tick_writer(messages)
+
+        def timed(t_s, *values):
+            t0 = _perf()
+            write(t_s, *values)
+            self.seconds += _perf() - t0
+        return timed
 
     def log(self, topic, t_s, **fields):
         t0 = _perf()
@@ -186,17 +204,25 @@ def measure_run(experiment: str) -> dict:
     from pncli.cli import main as cli_main
 
     spent = [0.0]
-    originals = {}
-    for name in ("__init__", "log", "log_pose", "log_contact", "event", "flush", "finish"):
-        fn = originals[name] = getattr(writer.Recorder, name)
 
-        def timed(*args, _fn=fn, **kw):
+    def timed(fn):
+        def call(*args, **kw):
             t0 = _perf()
             try:
-                return _fn(*args, **kw)
+                return fn(*args, **kw)
             finally:
                 spent[0] += _perf() - t0
-        setattr(writer.Recorder, name, timed)
+        return call
+
+    def timed_tick_writer(self, messages, _make=timed(writer.Recorder.tick_writer)):
+        return timed(_make(self, messages))  # making the writer and every call of it
+
+    originals = {}
+    for name in ("__init__", "log", "log_pose", "log_contact", "event", "flush", "finish",
+                 "tick_writer"):
+        originals[name] = getattr(writer.Recorder, name)
+        setattr(writer.Recorder, name,
+                timed_tick_writer if name == "tick_writer" else timed(originals[name]))
     try:
         with tempfile.TemporaryDirectory() as d:
             out = Path(d) / "run"

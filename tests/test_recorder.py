@@ -494,6 +494,54 @@ def test_fast_encoding_refuses_what_the_runtime_refuses(tmp_path):
     assert (msg.seq, msg.force_N, list(msg.rod_m), list(msg.pressure_Pa)) == (3, 0.0, [], [1.0, 2.0])
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_tick_writer_equals_the_protobuf_runtime(data):
+    """One call of a tick writer over every pncli topic: each message parses into what the
+    protobuf runtime builds from the same values (usual values encoded in place, the
+    others by the topic's general encoder)."""
+    from pncli.recorder import wire
+    from pncli.recorder.schemas import TYPES
+    from pncli.recorder.writer import CODECS
+    t = data.draw(st.floats(0.0, 1e6))
+    drawn = {topic: data.draw(_message(topic))[1:] for topic in SPEC}
+    got = {topic: [] for topic in SPEC}
+    parts = [(topic, CODECS[topic], tuple(fields), [0, lambda d, ns, out=got[topic]: out.append((d, ns))],
+              None) for topic, (fields, _) in drawn.items()]
+    last = [0]
+    wire.tick_writer(parts, last)(t, *(tuple(fields.values()) for fields, _ in drawn.values()))
+    for topic, (_, plain) in drawn.items():
+        cls = TYPES[topic].cls
+        (d, ns), = got[topic]
+        assert ns == round(t * 1e9) == last[0]
+        assert cls.FromString(d).SerializeToString() == cls(t_s=t, **plain).SerializeToString(), topic
+
+
+def test_tick_writer_logs_one_call_whole_or_not_at_all(tmp_path):
+    path = tmp_path / "t.mcap"
+    with Recorder(path, {}, centre_height_m=CENTRE) as rec:
+        write = rec.tick_writer([("/sensors", ("seq", "rod_m")), ("/tf", ("h",)), ("/command", ("duties",))])
+        write(0.0, (1, np.arange(6.0)), (np.zeros(6),), None)  # None: nothing on /command
+        write(0.01, (2, [1.0] * 6), (np.ones(6),), (np.full(6, 0.5),))
+        with pytest.raises(ValueError, match="/command"):  # a bad value: nothing of the call
+            write(0.02, (3, np.zeros(6)), (np.zeros(6),), ("x",))
+        with pytest.raises(ValueError, match="/tf"):
+            write(0.02, None, (np.zeros(5),), None)
+        with pytest.raises(ValueError, match="no field nope"):
+            rec.tick_writer([("/sensors", ("nope",))])
+        for topic in ("/contact", "/nope"):
+            with pytest.raises(ValueError):
+                rec.tick_writer([(topic, ())])
+    with pytest.raises(RuntimeError, match="finished"):
+        write(0.03, (4, np.zeros(6)), None, None)
+    rd = open_record(path)
+    assert rd.summary["message_counts"] == {"/sensors": 2, "/tf": 2, "/command": 1}
+    assert rd.summary["end_t_s"] == 0.01
+    np.testing.assert_array_equal(rd.array("/sensors", "rod_m"), [np.arange(6.0), np.ones(6)])
+    assert rd.table("/sensors")["seq"].tolist() == [1, 2]
+    assert rd.table("/tf")["translation_z"].tolist() == [CENTRE, 1.0 + CENTRE]
+
+
 def test_pose_encoding_matches_the_rotation_formula(tmp_path):
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
     from pncli.recorder.rotations import rpy_to_quat

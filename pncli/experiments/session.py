@@ -4,12 +4,14 @@
 advances ``n`` ticks with the reference ``ref(t) -> H_r``.  Each tick it takes one
 sample, steps the controller (and the estimator, when the experiment installed one),
 sends the duties, and records sensors, command, controller internals and, on the
-simulator, the ground truth on its own topics.
+simulator, the ground truth on its own topics, all in one recorder call (the
+session's :meth:`~pncli.recorder.Recorder.tick_writer`).
 """
 
 from __future__ import annotations
 
 import time
+from operator import attrgetter, itemgetter
 from typing import Callable
 
 import numpy as np
@@ -19,6 +21,27 @@ from pncli.control.position import PositionController
 from pncli.errors import RunAborted
 
 __all__ = ["Session"]
+
+#: The fields a tick records, by topic, in the order the session gives them; each is
+#: the attribute of the same name of the controller's output (after ``h_ref``, the
+#: reference), of the sensor sample and of the applied command, or the item of the
+#: same name of the simulator's ground truth.
+_CONTROLLER = ("h_d", "h_model", "h", "sl_d_m_per_s", "p_cmd_Pa", "dob_N", "fk_iterations",
+               "fk_residual_m")
+_SENSORS = ("seq", "rod_m", "pressure_Pa", "force_N", "faults", "applied_seq")
+_COMMAND = ("seq", "duties", "armed")
+_TRUTH = {
+    "/truth/pose": ("h", "h_dot"),
+    "/truth/legs": ("rod_m", "rod_velocity_m_per_s", "pressure_Pa", "temperature_K", "air_mass_kg",
+                    "mdot_in_kg_per_s", "mdot_out_kg_per_s", "valve_open_fraction"),
+    "/truth/external": ("finger_force_N", "contact_point_m", "link_force_N"),
+}
+#: The messages of a tick, logged in one call (:meth:`~pncli.recorder.Recorder.tick_writer`).
+_TICK = (("/controller", ("h_ref", *_CONTROLLER)), ("/tf", ("h",)), ("/sensors", _SENSORS),
+         ("/command", _COMMAND), *_TRUTH.items())
+_controller_values, _sensor_values = attrgetter(*_CONTROLLER), attrgetter(*_SENSORS)
+_command_values = attrgetter(*_COMMAND)
+_truth_pose, _truth_legs, _truth_external = (itemgetter(*names) for names in _TRUTH.values())
 
 
 class Session:
@@ -49,6 +72,7 @@ class Session:
         self.f_m_source = None        # callable() -> f_m for Eq. 11, or None
         self.on_tick: Callable | None = None
         self.wall_control_s = 0.0
+        self._log = recorder.tick_writer(_TICK)
 
     @property
     def t_s(self) -> float:
@@ -64,7 +88,6 @@ class Session:
         """Advance ``n_ticks`` ticks with ``H_r = ref(t)`` (t since the session start, s)."""
         if self.sample is None:
             self.first()
-        rec = self.rec
         for _ in range(n_ticks):
             s = self.sample
             t = s.t_s - self.t0_s
@@ -79,13 +102,9 @@ class Session:
             applied = self.backend.send_action(out.duties)
             est = self.estimator.step(s, out) if self.estimator is not None else None
             self.wall_control_s += time.perf_counter() - c0
-            rec.log("/controller", t, h_ref=h_ref, h_d=out.h_d, h_model=out.h_model, h=out.h,
-                    sl_d_m_per_s=out.sl_d_m_per_s, p_cmd_Pa=out.p_cmd_Pa, dob_N=out.dob_N,
-                    fk_iterations=out.fk_iterations, fk_residual_m=out.fk_residual_m)
-            rec.log_pose(t, out.h)
+            self._log_tick(s, t, applied, h_ref, out)
             if est is not None:
-                rec.log("/estimate", t, **est)
-            self._log_tick(s, t, applied)
+                self.rec.log("/estimate", t, **est)
             if self.on_tick is not None:
                 self.on_tick(self, s, out)
             self._advance()
@@ -107,17 +126,13 @@ class Session:
             self.progress(1)
         self.sample = self.backend.get_observation()
 
-    def _log_tick(self, s: SensorSample, t: float, applied) -> None:
-        """Record what the device measured and was sent, and the simulator's truth."""
-        rec = self.rec
-        rec.log("/sensors", t, seq=s.seq, rod_m=s.rod_m, pressure_Pa=s.pressure_Pa,
-                force_N=s.force_N, faults=s.faults, applied_seq=s.applied_seq)
-        rec.log("/command", t, seq=applied.seq, duties=applied.duties, armed=applied.armed)
+    def _log_tick(self, s: SensorSample, t: float, applied, h_ref=None, out=None) -> None:
+        """Record, in one call, what the device measured and was sent, the controller's
+        internals and pose (when ``out`` is given) and, on the simulator, the truth."""
+        controller = pose = None
+        if out is not None:
+            controller, pose = (h_ref, *_controller_values(out)), (out.h,)
         truth = self.backend.ground_truth()
-        if truth is not None:
-            rec.log("/truth/pose", t, h=truth["h"], h_dot=truth["h_dot"])
-            rec.log("/truth/legs", t, **{k: truth[k] for k in (
-                "rod_m", "rod_velocity_m_per_s", "pressure_Pa", "temperature_K", "air_mass_kg",
-                "mdot_in_kg_per_s", "mdot_out_kg_per_s", "valve_open_fraction")})
-            rec.log("/truth/external", t, finger_force_N=truth["finger_force_N"],
-                    contact_point_m=truth["contact_point_m"], link_force_N=truth["link_force_N"])
+        truths = (None, None, None) if truth is None else (
+            _truth_pose(truth), _truth_legs(truth), _truth_external(truth))
+        self._log(t, controller, pose, _sensor_values(s), _command_values(applied), *truths)

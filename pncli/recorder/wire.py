@@ -16,10 +16,20 @@ are grouped by kind, scalars equal to their default are still written), which
 decoders do not care about.  ``tests/test_recorder.py`` checks every encoder against
 the protobuf runtime (parse, compare, re-serialise).
 
-Only what a tick logs goes through here: the pncli topics (:func:`flat_codec`) and
-``/tf`` (``foxglove.FrameTransform``, :func:`pose_writer`); ``/contact`` uses the
-protobuf runtime.  Field numbers above 15 (two-byte keys) and other field types make
-:func:`flat_codec` return None: such a message falls back to the protobuf runtime.
+Two levels:
+
+- :func:`flat_codec` gives each pncli topic its :class:`FlatCodec`, whose ``encode``
+  takes the fields by keyword and converts (or refuses) any value;
+- :func:`tick_writer` composes the code of several messages (the pncli topics and
+  ``/tf``, ``foxglove.FrameTransform``, :class:`PoseCodec`) into one generated
+  function that checks the time once, encodes every message in place when its values
+  are of the usual kinds (arrays 1-D float64 numpy arrays of their declared length,
+  no None), else through its ``encode``, and hands each to its channel: what a tick
+  of ``pncli run`` logs costs one Python call.
+
+``/contact`` uses the protobuf runtime.  Field numbers above 15 (two-byte keys) and
+other field types make :func:`flat_codec` return None: such a message falls back to
+the protobuf runtime.
 """
 
 from __future__ import annotations
@@ -31,7 +41,7 @@ import struct
 import numpy as np
 from google.protobuf.descriptor import FieldDescriptor as _FD
 
-__all__ = ["T_MAX_S", "FlatCodec", "flat_codec", "pose_writer"]
+__all__ = ["T_MAX_S", "FlatCodec", "PoseCodec", "flat_codec", "tick_writer"]
 
 #: Largest device time, s (nanoseconds must fit the MCAP and protobuf integers).
 T_MAX_S = 9.2e9
@@ -41,20 +51,21 @@ _U64 = 1 << 64
 _index = operator.index
 
 
-def _varint(v: int) -> bytes:
-    """Unsigned varint of ``0 <= v < 2**64`` (unrolled up to 5 bytes: times in ns fit)."""
+def _keyed(key: int, v: int) -> bytes:
+    """Key byte then the varint of ``0 <= v < 2**64`` (one call: unrolled up to 5 varint
+    bytes, which the nanoseconds of a time stamp fit)."""
     if v < 0x80:
-        return bytes((v,))
+        return bytes((key, v))
     if v < 0x4000:
-        return bytes((v & 0x7F | 0x80, v >> 7))
+        return bytes((key, v & 0x7F | 0x80, v >> 7))
     if v < 0x200000:
-        return bytes((v & 0x7F | 0x80, v >> 7 & 0x7F | 0x80, v >> 14))
+        return bytes((key, v & 0x7F | 0x80, v >> 7 & 0x7F | 0x80, v >> 14))
     if v < 0x10000000:
-        return bytes((v & 0x7F | 0x80, v >> 7 & 0x7F | 0x80, v >> 14 & 0x7F | 0x80, v >> 21))
+        return bytes((key, v & 0x7F | 0x80, v >> 7 & 0x7F | 0x80, v >> 14 & 0x7F | 0x80, v >> 21))
     if v < 0x800000000:
-        return bytes((v & 0x7F | 0x80, v >> 7 & 0x7F | 0x80, v >> 14 & 0x7F | 0x80,
+        return bytes((key, v & 0x7F | 0x80, v >> 7 & 0x7F | 0x80, v >> 14 & 0x7F | 0x80,
                       v >> 21 & 0x7F | 0x80, v >> 28))
-    out = bytearray()
+    out = bytearray((key,))
     while v >= 0x80:
         out.append((v & 0x7F) | 0x80)
         v >>= 7
@@ -75,22 +86,18 @@ def _int64(key: int, v) -> bytes:
     """Key byte and varint of an ``int64`` field (a negative number takes 10 bytes)."""
     if v.__class__ is not int:
         v = _integer(v)
-    if 0 <= v < 0x80:
-        return bytes((key, v))
     if not -(1 << 63) <= v < (1 << 63):
         raise ValueError(f"value out of range for int64: {v}")
-    return bytes((key,)) + _varint(v % _U64)
+    return _keyed(key, v % _U64)
 
 
 def _uint32(key: int, v) -> bytes:
     """Key byte and varint of a ``uint32`` field."""
     if v.__class__ is not int:
         v = _integer(v)
-    if 0 <= v < 0x80:
-        return bytes((key, v))
     if not 0 <= v < (1 << 32):
         raise ValueError(f"value out of range for uint32: {v}")
-    return bytes((key,)) + _varint(v)
+    return _keyed(key, v)
 
 
 def _string(key: int, v) -> bytes:
@@ -104,7 +111,7 @@ def _string(key: int, v) -> bytes:
         data = v
     else:
         raise TypeError(f"expected str, got {type(v).__name__}")
-    return bytes((key,)) + _varint(len(data)) + data
+    return _keyed(key, len(data)) + data
 
 
 def _doubles(v, name: str) -> np.ndarray:
@@ -120,7 +127,7 @@ def _doubles(v, name: str) -> np.ndarray:
 
 def _prefix(tag: int, n: int) -> bytes:
     """Key and length of a packed field of ``n`` doubles (nothing when empty)."""
-    return bytes((tag,)) + _varint(8 * n) if n else b""
+    return _keyed(tag, 8 * n) if n else b""
 
 
 def _no_none(values: tuple, defaults: tuple) -> tuple:
@@ -139,188 +146,215 @@ def _key(number: int, wire_type: int) -> int:
     return key
 
 
-class FlatCodec:
-    """The fast encoding of one flat pncli message class (see :func:`flat_codec`).
-
-    Attributes
-    ----------
-    encode : function
-        ``encode(t_s, **fields) -> bytes``.
-    bind : function
-        ``bind(log, count, last) -> write``: ``write(t_s, fields)`` (``fields`` a dict)
-        encodes, then calls ``log(data, log_time_ns)``, after adding 1 to ``count[0]``
-        and keeping the largest log time in ``last[0]`` with no call in between (a
-        ``KeyboardInterrupt`` is raised only after a call returns, so it cannot fall
-        between the count and the write).
-    source : str
-        The generated code.
-    """
-
-    def __init__(self, encode, bind, source: str):
-        self.encode, self.bind, self.source = encode, bind, source
-
-
-def flat_codec(cls, lengths: dict | None = None, time_field: str = "t_s") -> FlatCodec | None:
-    """Generate the fast encoder of a flat pncli message class.
-
-    The time (first argument) is checked (finite, ``0 <= t_s < T_MAX_S``) and stored in
-    ``time_field``.  The other fields are given by name (missing ones keep their
-    default, None means not set); arrays as numpy arrays or any sequence of numbers.
-    An unknown field or a value of the wrong type raises ``TypeError``, ``ValueError``
-    or ``struct.error``, as with the protobuf runtime.
-
-    The generated code has two entries: a fast one for the usual call (every field
-    given, taken out of the dict by one ``itemgetter`` call; every array a 1-D float64
-    numpy array of its declared length in ``lengths``, so its packed-field prefix is a
-    constant), which hands anything else to the general one (keyword arguments with
-    defaults, any array).
-
-    Returns None when the message has a field this encoder does not handle (the
-    recorder then uses the protobuf runtime for it).
-    """
-    lengths = lengths or {}
-    fixed_fmt, fixed_args, varints, fast_varints, arrays, strings = "<", [], [], [], [], []
-    names, params, scalars, defaults = [], [], [], []
-    tables = {}
-    tfield = cls.DESCRIPTOR.fields_by_name.get(time_field)
-    if tfield is None or tfield.type != _FD.TYPE_DOUBLE or _repeated(tfield):
-        return None  # the time must be a (non-repeated) double field
-    for f in sorted(cls.DESCRIPTOR.fields, key=lambda f: f.number):
-        if _repeated(f) and f.type != _FD.TYPE_DOUBLE or f.number > 15:
-            return None
-        n = f.name
-        if _repeated(f):
-            key = _key(f.number, 2)
-            arrays.append((n, key, lengths.get(n)))
-            tables[f"_P{key}"] = tuple(_prefix(key, k) for k in range(64))
-            default = "_EMPTY"
-        elif f.type in (_FD.TYPE_DOUBLE, _FD.TYPE_BOOL):
-            double = f.type == _FD.TYPE_DOUBLE
-            fixed_fmt += "Bd" if double else "B?"
-            fixed_args += [str(_key(f.number, 1 if double else 0)), n]
-            default = "0.0" if double else "False"
-            if n != time_field:
-                scalars.append(n)
-                defaults.append(0.0 if double else False)
-        elif f.type in (_FD.TYPE_INT64, _FD.TYPE_UINT32):
-            key = _key(f.number, 0)
-            fn = "_int64" if f.type == _FD.TYPE_INT64 else "_uint32"
-            tables[f"_V{key}"] = tuple(bytes((key, i)) for i in range(128))
-            varints.append(f"{fn}({key}, {n})")
-            # small values (counters, flags) from a table
-            fast_varints.append(f"(_V{key}[{n}] if {n}.__class__ is _int and -1 < {n} < 128 "
-                                f"else {fn}({key}, {n}))")
-            default = "0"
-        elif f.type == _FD.TYPE_STRING:
-            strings.append(f"_string({_key(f.number, 2)}, {n})")
-            default = "''"
-        else:
-            return None
-        if n != time_field:
-            names.append(n)
-            params.append(f"{n}={default}")
-    name = cls.DESCRIPTOR.name
-    # general entry: any value, converted or refused
-    general = [f"def {name}({time_field}{', *, ' if params else ''}{', '.join(params)}):",
-               f"    if not 0.0 <= {time_field} < _T_MAX:",
-               f"        _bad_time({time_field})"]
-    parts = ["_fixed", *varints]
-    for a, key, _ in arrays:
-        general += [f"    if {a}.__class__ is not _ndarray or {a}.ndim != 1 or "
-                    f"({a}.dtype is not _F8 and {a}.dtype != _F8):",
-                    f"        {a} = _doubles({a}, {a!r})",
-                    f"    _n = len({a})",
-                    f"    _p_{a} = _P{key}[_n] if _n < 64 else _prefix({key}, _n)"]
-        parts += [f"_p_{a}", f"{a}.tobytes()"]
-    parts += strings
-    slow_args = [f"_nn[{scalars.index(a)}]" if a in scalars else a for a in fixed_args]
-    general += ["    try:",
-                f"        _fixed = _S.pack({', '.join(fixed_args)})",
-                "    except struct.error:  # None for a double: not set",
-                f"        _nn = _no_none(({''.join(x + ', ' for x in scalars)}), _DEFAULTS)",
-                f"        _fixed = _S.pack({', '.join(slow_args)})",
-                f"    _data = b''.join(({', '.join(parts)},))"]
-    # fast entry: every field given, arrays 1-D float64 of their declared length
-    if len(names) > 1:
-        take = f"        {', '.join(names)} = _get(fields)"
-    elif names:
-        take = f"        {names[0]} = fields[{names[0]!r}]"
-    else:
-        take = "        pass"
-    ok = [f"0.0 <= {time_field} < _T_MAX"]
-    fast_parts = ["_fixed", *fast_varints]
-    for a, key, length in arrays:
-        if length is None:
-            return FlatCodec(*_compile(name, time_field, general, None, fixed_fmt, defaults,
-                                       names, tables))
-        ok.append(f"{a}.__class__ is _ndarray and {a}.shape == ({length},) and "
-                  f"({a}.dtype is _F8 or {a}.dtype == _F8)")
-        tables[f"_C{key}"] = _prefix(key, length)
-        fast_parts += [f"_C{key}", f"{a}.tobytes()"]
-    fast_parts += strings
-    fast = [f"def fast({time_field}, fields):",
-            f"    if len(fields) != {len(names)}:",
-            f"        return {name}({time_field}, **fields)",
-            "    try:", take, "    except KeyError:",
-            f"        return {name}({time_field}, **fields)",
-            f"    if not ({' and '.join(ok)}):",
-            f"        return {name}({time_field}, **fields)",
-            "    try:",
-            f"        _fixed = _S.pack({', '.join(fixed_args)})",
-            "    except struct.error:",
-            f"        return {name}({time_field}, **fields)",
-            f"    _data = b''.join(({', '.join(fast_parts)},))"]
-    return FlatCodec(*_compile(name, time_field, general, fast, fixed_fmt, defaults, names, tables))
-
-
-def _compile(name, time_field, general, fast, fixed_fmt, defaults, names, tables):
-    """exec the entries: ``(encode, bind, source)`` for :class:`FlatCodec`."""
-    tail = [f"    _ns = round({time_field} * 1e9)",
-            "    if _ns > _last[0]:",
-            "        _last[0] = _ns",
-            "    _count[0] += 1",
-            "    _log(_data, _ns)"]
-    if fast is None:  # no fast entry: the general one takes the dict
-        fast = [f"def fast({time_field}, fields):",
-                f"    return {name}({time_field}, **fields)"]
-        lines = [*general, "    return _data", "", *fast, "",
-                 "def bind(_log, _count, _last):",
-                 *("    " + x for x in general + tail), "",
-                 *("    " + x for x in fast), "    return fast"]
-    else:
-        lines = [*general, "    return _data", "", *fast, "    return _data", "",
-                 "def bind(_log, _count, _last):",
-                 *("    " + x for x in general + tail), "",
-                 *("    " + x for x in fast + tail), "    return fast"]
-    env = {"_S": struct.Struct(fixed_fmt), "_T_MAX": T_MAX_S, "_ndarray": np.ndarray, "_F8": _F8,
-           "_EMPTY": _EMPTY, "_doubles": _doubles, "_prefix": _prefix, "_int64": _int64,
-           "_uint32": _uint32, "_string": _string, "_no_none": _no_none, "_bad_time": _bad_time,
-           "struct": struct, "_DEFAULTS": tuple(defaults), "_int": int,
-           "_get": operator.itemgetter(*names) if len(names) > 1 else None, **tables}
-    source = "\n".join(lines) + "\n"
-    exec(source, env)  # noqa: S102 - generated from the descriptor
-    return env[name], env["bind"], source
+def _array(v, key: int, name: str) -> tuple:
+    """Slow path of a ``repeated double``: the ``<f8`` array and its packed-field prefix."""
+    a = _doubles(v, name)
+    return a, _prefix(key, len(a))
 
 
 def _repeated(f) -> bool:
     return f.is_repeated if hasattr(f, "is_repeated") else f.label == _FD.LABEL_REPEATED
 
 
-def pose_writer(log, count, last, centre_height_m: float, parent: str = "base",
-                child: str = "platform"):
-    """``write(t_s, h)``: the ``FrameTransform`` of hand vector ``h`` (translation
-    ``[x, y, z + centre_height_m]``, rotation ``Rz(yaw) Ry(pitch) Rx(roll)``) encoded
-    and handed to ``log(data, ns)``, with ``count`` and ``last`` kept as in
-    :class:`FlatCodec`.  One function, no helper calls: it runs every tick."""
+class FlatCodec:
+    """The fast encoding of one flat pncli message class (made by :func:`flat_codec`).
+
+    Besides :attr:`encode`, it writes the code of its encoding into composed functions
+    (:func:`tick_writer`): :meth:`lines` and :meth:`globals`.
+
+    Attributes
+    ----------
+    name : str
+        The message's name, e.g. ``SensorSample``.
+    fields : tuple of str
+        Its fields but the time ``t_s``, in field-number order.
+    defaults : dict of str to str
+        Field -> the Python expression of its default.
+    encode : function
+        ``encode(t_s, **fields) -> bytes``; missing fields keep their default, any
+        value is converted or refused.
+    source : str
+        The generated code of :attr:`encode`.
+    """
+
+    def __init__(self, name: str, defaults: dict, fixed: list, varints: list, arrays: list,
+                 strings: list):
+        self.name, self.defaults, self.fields = name, defaults, tuple(defaults)
+        self._fixed, self._varints, self._arrays, self._strings = fixed, varints, arrays, strings
+        self._struct = struct.Struct("<" + "".join("Bd" if double else "B?" for _, _, double in fixed))
+        self._scalars = [n for _, n, _ in fixed if n != "t_s"]
+        self._defaults = tuple(0.0 if double else False for _, n, double in fixed if n != "t_s")
+        params = ", ".join(f"{n}={d}" for n, d in defaults.items())
+        self.source = "\n".join([f"def {name}(t_s{', *, ' + params if params else ''}):",
+                                 "    if not 0.0 <= t_s < _T_MAX:",
+                                 "        _bad_time(t_s)",
+                                 *self._general(), "    return _data"]) + "\n"
+        env = {"_S": self._struct, "_DEFAULTS": self._defaults, **self._prefixes()}
+        self.encode = _exec(self.source, env)[name]
+
+    def _general(self) -> list[str]:
+        """The body of :attr:`encode`: every value converted (or refused) as needed."""
+        out = []
+        for key, n, length in self._arrays:
+            out += _array_code(n, key, length)
+        pack = f"_S.pack({', '.join(f'{key}, {n}' for key, n, _ in self._fixed)})"
+        if self._scalars:
+            slow = ", ".join(f"{key}, {n if n == 't_s' else f'_nn[{self._scalars.index(n)}]'}"
+                             for key, n, _ in self._fixed)
+            out += ["    try:",
+                    f"        _fixed = {pack}",
+                    "    except struct.error:  # None for a double: not set",
+                    f"        _nn = _no_none(({''.join(n + ', ' for n in self._scalars)}), _DEFAULTS)",
+                    f"        _fixed = _S.pack({slow})"]
+        else:
+            out.append(f"    _fixed = {pack}")
+        parts = ["_fixed", *self._varint_parts("")]
+        for _, n, _ in self._arrays:
+            parts += [f"_p_{n}", f"{n}.tobytes()"]
+        parts += self._string_parts("")
+        out.append(f"    _data = b''.join(({', '.join(parts)},))")
+        return out
+
+    def lines(self, p: str = "") -> list[str]:
+        """Code (indented once) setting ``_{p}data`` to the message's bytes.
+
+        It reads the time ``t_s`` (already checked) and each field's value in the local
+        ``{p}<field>``; its other locals start with ``_{p}``.  Values of the usual kinds
+        (every array a 1-D float64 numpy array of its declared length, no None) are
+        encoded in place, anything else by :attr:`encode`.
+        """
+        general = (f"_{p}data = _{p}encode(t_s, "
+                   f"{', '.join(f'{n}={p}{n}' for n in self.fields)})")
+        if any(length is None for _, _, length in self._arrays):
+            return ["    " + general]
+        usual = " and ".join(f"{p}{n}.__class__ is _ndarray and {p}{n}.shape == ({length},) and "
+                             f"({p}{n}.dtype is _F8 or {p}{n}.dtype == _F8)"
+                             for _, n, length in self._arrays)
+        args = ", ".join(f"{key}, {n if n == 't_s' else p + n}" for key, n, _ in self._fixed)
+        parts = [f"_{p}S.pack({args})", *self._varint_parts(p)]
+        for key, n, length in self._arrays:
+            parts += [f"_C{key}_{length}", f"{p}{n}.tobytes()"]
+        parts += self._string_parts(p)
+        return [f"    _{p}data = None",
+                f"    if {usual or 'True'}:",
+                "        try:",
+                f"            _{p}data = b''.join(({', '.join(parts)},))",
+                "        except struct.error:  # a double given as None (not set), or no number",
+                "            pass",
+                f"    if _{p}data is None:",
+                "        " + general]
+
+    def globals(self, p: str = "") -> dict:
+        """The names :meth:`lines` ``(p)`` uses besides the module's helpers."""
+        return {f"_{p}S": self._struct, f"_{p}encode": self.encode, **self._prefixes()}
+
+    def _prefixes(self) -> dict:
+        """``_C<key>_<length>``: the packed-field key and length of each declared array."""
+        return {f"_C{key}_{length}": _prefix(key, length)
+                for key, _, length in self._arrays if length is not None}
+
+    def _varint_parts(self, p: str) -> list[str]:
+        # an int in range, not negative (the usual case): straight to its varint
+        return [f"(_keyed({key}, {p}{n}) if {p}{n}.__class__ is _int and -1 < {p}{n} < {end} "
+                f"else {fn}({key}, {p}{n}))" for key, n, fn, end in self._varints]
+
+    def _string_parts(self, p: str) -> list[str]:
+        return [f"_string({key}, {p}{n})" for key, n in self._strings]
+
+
+def _array_code(name: str, key: int, length: int | None) -> list[str]:
+    """Code of :attr:`FlatCodec.encode` turning the value of the ``repeated double``
+    ``name`` into an array and setting ``_p_<name>`` to its packed-field key and length."""
+    slow = f"{name}, _p_{name} = _array({name}, {key}, {name!r})"
+    if length is None:
+        return [f"    {slow}"]
+    return [f"    if {name}.__class__ is _ndarray and {name}.shape == ({length},) and "
+            f"({name}.dtype is _F8 or {name}.dtype == _F8):",
+            f"        _p_{name} = _C{key}_{length}",
+            "    else:",
+            f"        {slow}"]
+
+
+def flat_codec(cls, lengths: dict | None = None) -> FlatCodec | None:
+    """The fast encoder of a flat pncli message class (time in its double field ``t_s``).
+
+    The time is checked (finite, ``0 <= t_s < T_MAX_S``); the other fields are keyword
+    parameters of :attr:`FlatCodec.encode` (missing ones keep their default, None means
+    not set), arrays as numpy arrays or any sequence of numbers.  An unknown field or a
+    value of the wrong type raises ``TypeError``, ``ValueError`` or ``struct.error``, as
+    with the protobuf runtime.  An array that is a 1-D float64 numpy array of its
+    declared length in ``lengths`` (the usual case) is written with a constant
+    packed-field prefix; anything else is converted first (:func:`_array`).
+
+    Returns None when the message has a field this encoder does not handle (the
+    recorder then uses the protobuf runtime for it).
+    """
+    lengths = lengths or {}
+    tfield = cls.DESCRIPTOR.fields_by_name.get("t_s")
+    if tfield is None or tfield.type != _FD.TYPE_DOUBLE or _repeated(tfield):
+        return None  # the time must be a (non-repeated) double field
+    defaults, fixed, varints, arrays, strings = {}, [], [], [], []
+    for f in sorted(cls.DESCRIPTOR.fields, key=lambda f: f.number):
+        if _repeated(f) and f.type != _FD.TYPE_DOUBLE or f.number > 15:
+            return None
+        n = f.name
+        if _repeated(f):
+            arrays.append((_key(f.number, 2), n, lengths.get(n)))
+            default = "_EMPTY"
+        elif f.type in (_FD.TYPE_DOUBLE, _FD.TYPE_BOOL):
+            double = f.type == _FD.TYPE_DOUBLE
+            fixed.append((_key(f.number, 1 if double else 0), n, double))
+            default = "0.0" if double else "False"
+        elif f.type in (_FD.TYPE_INT64, _FD.TYPE_UINT32):
+            kind = ("_int64", 1 << 63) if f.type == _FD.TYPE_INT64 else ("_uint32", 1 << 32)
+            varints.append((_key(f.number, 0), n, *kind))
+            default = "0"
+        elif f.type == _FD.TYPE_STRING:
+            strings.append((_key(f.number, 2), n))
+            default = "''"
+        else:
+            return None
+        if n != "t_s":
+            defaults[n] = default
+    return FlatCodec(cls.DESCRIPTOR.name, defaults, fixed, varints, arrays, strings)
+
+
+class PoseCodec:
+    """The ``foxglove.FrameTransform`` of a hand vector, for :func:`tick_writer`.
+
+    Frame ``parent`` -> ``child``; translation ``[x, y, z + centre_height_m]``, rotation
+    ``Rz(yaw) Ry(pitch) Rx(roll)``, time stamp the log time.  Its one field is ``h``.
+
+    Attributes
+    ----------
+    encode : function
+        ``encode(log_time_ns, h) -> bytes``.
+    """
+
+    fields = ("h",)
+    defaults = {"h": "None"}
+
+    def __init__(self, centre_height_m: float, parent: str = "base", child: str = "platform"):
+        self.encode = _pose_encoder(float(centre_height_m), parent, child)
+
+    def lines(self, p: str = "") -> list[str]:
+        """As :meth:`FlatCodec.lines` (it reads the log time ``_ns``)."""
+        return [f"    _{p}data = _{p}pose(_ns, {p}h)"]
+
+    def globals(self, p: str = "") -> dict:
+        """As :meth:`FlatCodec.globals`."""
+        return {f"_{p}pose": self.encode}
+
+
+def _pose_encoder(centre: float, parent: str, child: str):
+    """:attr:`PoseCodec.encode`: one function, few helper calls (it runs every tick)."""
     frames = _string(0x12, parent) + _string(0x1A, child)
     body = struct.Struct("<BBBdBdBd" "BBBdBdBdBd").pack
-    cos, sin, nan, centre = math.cos, math.sin, math.nan, float(centre_height_m)
-    lengths = tuple(bytes((b"\x0a"[0], n)) for n in range(32))
+    cos, sin, nan, ndarray = math.cos, math.sin, math.nan, np.ndarray
+    lengths = tuple(bytes((0x0A, n)) for n in range(32))
 
-    def write(t_s, h) -> None:
-        if not 0.0 <= t_s < T_MAX_S:
-            _bad_time(t_s)
-        if h.__class__ is not np.ndarray or h.shape != (6,):
+    def encode(ns, h) -> bytes:
+        if h.__class__ is not ndarray or h.shape != (6,):
             h = np.asarray(h, dtype=float).reshape(6)
         x, y, z, roll, pitch, yaw = h.tolist()
         try:  # rpy_to_quat, inlined
@@ -330,14 +364,97 @@ def pose_writer(log, count, last, centre_height_m: float, parent: str = "base",
             qz, qw = cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy
         except ValueError:  # infinite angles: a NaN rotation, as numpy gives
             qx = qy = qz = qw = nan
-        ns = round(t_s * 1e9)
         sec, nanos = divmod(ns, 1_000_000_000)
-        stamp = (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nanos) if nanos else b"")
-        data = b"".join((lengths[len(stamp)], stamp, frames,
+        stamp = (_keyed(0x08, sec) if sec else b"") + (_keyed(0x10, nanos) if nanos else b"")
+        return b"".join((lengths[len(stamp)], stamp, frames,
                          body(0x22, 27, 0x09, x, 0x11, y, 0x19, z + centre,
                               0x2A, 36, 0x09, qx, 0x11, qy, 0x19, qz, 0x21, qw)))
-        if ns > last[0]:
-            last[0] = ns
-        count[0] += 1
-        log(data, ns)
-    return write
+    return encode
+
+
+def tick_writer(parts, last: list):
+    """Generate ``write(t_s, *values)``: several messages of one time in one call.
+
+    Parameters
+    ----------
+    parts : sequence of (str, FlatCodec or PoseCodec, tuple of str, list, callable)
+        Per message: its topic (for error messages), its codec, the names of the fields
+        its values give, in that order (the others keep their default), its channel's
+        ``slot``, ``[message count, log function or None]``, and ``open_channel()``,
+        which creates the channel (at its first message) and returns its log function.
+    last : list
+        ``last[0]`` is kept at the largest log time so far, ns.
+
+    Returns
+    -------
+    function
+        ``write(t_s, *values)``, one value per part: the tuple of its fields' values, or
+        None to log nothing on that topic this time.  ``t_s`` is checked once and
+        stored in every message.  Every message is encoded before any is handed over
+        (a bad value logs nothing of the call and raises ``ValueError`` naming the
+        topic); each is then counted (``slot[0]``) and handed to its channel,
+        ``log(data, log_time_ns)``, with no call in between (a ``KeyboardInterrupt``
+        is raised only after a call returns, so it cannot fall between the count and
+        the write).
+
+    Raises
+    ------
+    ValueError
+        A name that is not a field of its message.
+    """
+    encoding, logging, env = [], [], {"_last": last}
+    for i, (topic, codec, names, slot, open_channel) in enumerate(parts):
+        unknown = [n for n in names if n not in codec.fields]
+        if unknown:
+            raise ValueError(f"{topic}: no field {', '.join(unknown)} "
+                             f"(fields: {', '.join(codec.fields)})")
+        encoding += _encoding_code(i, topic, codec, names)
+        logging += _logging_code(i)
+        env.update(codec.globals(f"m{i}_"), **{f"_slot{i}": slot, f"_open{i}": open_channel})
+    source = "\n".join([f"def write(t_s, {', '.join(f'm{i}' for i in range(len(parts)))}):",
+                        "    try:",
+                        "        _ok = 0.0 <= t_s < _T_MAX",
+                        "    except TypeError:",
+                        "        _ok = False",
+                        "    if not _ok:",
+                        "        _bad_time(t_s)",
+                        "    _ns = round(t_s * 1e9)",
+                        *encoding, *logging]) + "\n"
+    return _exec(source, env)["write"]
+
+
+def _encoding_code(i: int, topic: str, codec, names: tuple) -> list[str]:
+    """Code of :func:`tick_writer` setting ``_m<i>_data`` from the tuple ``m<i>``."""
+    m, p = f"m{i}", f"m{i}_"
+    unpack = f"{''.join(p + n + ', ' for n in names)}= {m}" if names else f"() = {m}"
+    return [f"    if {m} is not None:",
+            "        try:",
+            f"            {unpack}",
+            *(f"            {p}{n} = {d}" for n, d in codec.defaults.items() if n not in names),
+            *("        " + x for x in codec.lines(p)),
+            "        except _ERRORS as _e:",
+            f"            raise ValueError({topic + ': '!r} + str(_e)) from None"]
+
+
+def _logging_code(i: int) -> list[str]:
+    """Code of :func:`tick_writer` handing ``_m<i>_data`` to its channel."""
+    return [f"    if m{i} is not None:",
+            f"        _log = _slot{i}[1] or _open{i}()",
+            "        if _ns > _last[0]:",
+            "            _last[0] = _ns",
+            f"        _slot{i}[0] += 1",
+            f"        _log(_m{i}_data, _ns)"]
+
+
+#: What a bad value raises in the generated code.
+_ERRORS = (TypeError, ValueError, OverflowError, struct.error)
+
+
+def _exec(source: str, env: dict) -> dict:
+    """exec generated code with the module's helpers and ``env``; its namespace."""
+    env = {"_T_MAX": T_MAX_S, "_ndarray": np.ndarray, "_F8": _F8, "_EMPTY": _EMPTY, "_int": int,
+           "_array": _array, "_keyed": _keyed, "_int64": _int64, "_uint32": _uint32,
+           "_string": _string, "_no_none": _no_none, "_bad_time": _bad_time, "struct": struct,
+           "_ERRORS": _ERRORS, **env}
+    exec(source, env)  # noqa: S102 - generated from the descriptors
+    return env

@@ -5,12 +5,16 @@ SIGKILL loses at most the chunk it was filling.  Every channel is protobuf-encod
 with its ``FileDescriptorSet`` embedded as the schema.  Time stamps (``log_time`` and
 ``publish_time``) are the device clock, ``t_s`` in ns.
 
-How a message is written, and why it is cheaper than before (about 5 us a message in
-the simulated tick loop instead of ~20; see docs/record.md for the measurements):
+How a message is written, and why it is cheap (about 4 us a message in the simulated
+tick loop, against ~20 with the protobuf runtime and the pure-Python ``mcap`` writer;
+see docs/record.md for the measurements):
 
 - the per-tick messages (pncli topics, ``/tf``) are encoded to protobuf bytes by
   :mod:`pncli.recorder.wire` (generated from the message descriptors; arrays go as
   their own bytes) instead of being built with the protobuf runtime (3-6 us each);
+- a loop that logs the same topics every tick makes a :meth:`Recorder.tick_writer`:
+  one call per tick, values as tuples (no dict), the time checked once, every
+  message encoded by one generated function;
 - the MCAP file is written by the Rust MCAP writer of ``foxglove-sdk`` (chunking,
   compression, message indexes, summary section): one call per message, 0.5-2 us,
   instead of ~10-20 us in the pure-Python ``mcap`` writer.
@@ -35,6 +39,7 @@ import signal
 import struct
 import threading
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -147,18 +152,8 @@ class _RuntimeCodec:
                 fields[k] = v.item()
         return self.cls(t_s=float(t_s), **fields).SerializeToString()
 
-    def bind(self, log, count, last):
-        def write(t_s, fields):
-            data = self.encode(t_s, **fields)
-            ns = round(t_s * 1e9)
-            if ns > last[0]:
-                last[0] = ns
-            count[0] += 1
-            log(data, ns)
-        return write
 
-
-#: topic -> codec (``encode`` and ``bind``, see :class:`pncli.recorder.wire.FlatCodec`).
+#: topic -> codec (``encode(t_s, **fields)``, see :class:`pncli.recorder.wire.FlatCodec`).
 CODECS = {topic: wire.flat_codec(tt.cls, {n: array_length(c) for n, _, c in tt.fields})
           or _RuntimeCodec(tt.cls) for topic, tt in TYPES.items() if tt.fields}
 
@@ -209,12 +204,12 @@ class Recorder:
         self.summary: dict = {}
         self.finished = False
         self.status: str | None = None
-        #: topic -> [[message count], channel, log function of the channel]
-        self._channels: dict[str, list] = {}
-        #: topic -> bound writer of a pncli topic (encodes, counts, logs)
-        self._writers: dict = {}
+        #: topic -> [message count, log function of its channel, None until it exists]
+        self._slots: dict[str, list] = {}
+        #: topic -> its channel, created at the topic's first message
+        self._channels: dict = {}
         self._last = [0]  # largest log time so far, ns
-        self._pose = None  # the /tf writer, once the channel exists
+        self._pose = None  # the /tf writer of log_pose, once bound
         self._contact = None
         comp = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
         if compression not in comp:
@@ -258,38 +253,79 @@ class Recorder:
             raise
 
     # -- channels -----------------------------------------------------------------
-    def _channel(self, topic: str) -> list:
+    def _slot(self, topic: str) -> list:
+        """``[message count, log function]`` of ``topic`` (see :attr:`_slots`)."""
+        slot = self._slots.get(topic)
+        if slot is None:
+            slot = self._slots[topic] = [0, None]
+        return slot
+
+    def _open(self, topic: str):
+        """Create the channel of ``topic`` (its first message); its log function."""
         if self.finished:
             raise RuntimeError(f"record {self.path} is already finished")
         tt = topic_type(topic)
         fg = self._foxglove
         with _signals_deferred():
-            ch = fg.Channel(topic, message_encoding="protobuf", context=self._context,
-                            schema=fg.Schema(name=tt.schema_name, encoding="protobuf", data=tt.schema_data))
-            entry = self._channels[topic] = [[0], ch, ch.base.log]
-        return entry
+            ch = self._channels[topic] = fg.Channel(
+                topic, message_encoding="protobuf", context=self._context,
+                schema=fg.Schema(name=tt.schema_name, encoding="protobuf", data=tt.schema_data))
+            log = self._slot(topic)[1] = ch.base.log
+        return log
 
-    def _bind(self, topic: str):
-        """The writer of a pncli topic (first message on it: its channel is created)."""
+    def _tick_codec(self, topic: str):
+        """The codec :meth:`tick_writer` composes for ``topic``."""
+        if topic == "/tf":
+            return wire.PoseCodec(self.centre_height_m)
         codec = CODECS.get(topic)
-        if codec is None:
-            if topic in TYPES:
-                raise ValueError(f"{topic} has a Foxglove schema; use log_pose / log_contact")
-            topic_type(topic)  # raises with the list of topics
-        entry = self._channels.get(topic) or self._channel(topic)
-        write = self._writers[topic] = codec.bind(entry[2], entry[0], self._last)
-        return write
+        if not isinstance(codec, wire.FlatCodec):
+            topic_type(topic)  # raises for an unknown topic
+            raise ValueError(f"{topic} has no fast encoder; log it with log or log_contact")
+        return codec
 
     def _put(self, topic: str, ns: int, data: bytes) -> None:
-        entry = self._channels.get(topic) or self._channel(topic)
+        slot = self._slot(topic)
+        log = slot[1] or self._open(topic)
         if ns > self._last[0]:
             self._last[0] = ns
         # count first, with no call before the write: a KeyboardInterrupt (raised only
         # after a call returns) cannot fall between them
-        entry[0][0] += 1
-        entry[2](data, ns)
+        slot[0] += 1
+        log(data, ns)
 
     # -- logging ------------------------------------------------------------------
+    def tick_writer(self, messages):
+        """One function that logs several messages of one device time in one call.
+
+        For a loop that logs the same topics every tick: the time is checked once, the
+        values are passed as tuples (no dict, no lookup of the topic), and the
+        encoding of all the messages runs as one generated function.
+
+        Parameters
+        ----------
+        messages : sequence of (str, sequence of str)
+            Per message: a pncli topic or ``/tf``, and the names of the fields whose
+            values its tuple gives, in that order (``/tf``: ``("h",)``, the hand vector
+            of :meth:`log_pose`); the fields not named keep their default.
+
+        Returns
+        -------
+        function
+            ``write(t_s, *values)``: one value per message, the tuple of its fields'
+            values, or None to log nothing on that topic this time.  Values are checked
+            and converted as by :meth:`log` and taken at the call.  A bad value logs
+            nothing of the call and raises ``ValueError`` naming the topic.  Each
+            topic's channel is created at its first message.
+
+        Raises
+        ------
+        ValueError
+            Unknown topic or field, ``/contact``.
+        """
+        parts = [(topic, self._tick_codec(topic), tuple(names), self._slot(topic),
+                  partial(self._open, topic)) for topic, names in messages]
+        return wire.tick_writer(parts, self._last)
+
     def log(self, topic: str, t_s: float, **fields) -> None:
         """Log one message on a pncli topic.
 
@@ -308,11 +344,16 @@ class Recorder:
         ValueError
             Unknown topic or field, value of the wrong type, negative time.
         """
-        write = self._writers.get(topic) or self._bind(topic)
+        codec = CODECS.get(topic)
+        if codec is None:
+            if topic in TYPES:
+                raise ValueError(f"{topic} has a Foxglove schema; use log_pose / log_contact")
+            topic_type(topic)  # raises with the list of topics
         try:
-            write(t_s, fields)
+            data = codec.encode(t_s, **fields)
         except (TypeError, ValueError, OverflowError, struct.error) as e:
             raise ValueError(f"{topic}: {e}") from None
+        self._put(topic, round(t_s * 1e9), data)
 
     def log_pose(self, t_s: float, h) -> None:
         """Log the platform pose on ``/tf`` (``foxglove.FrameTransform``, ``base`` -> ``platform``).
@@ -327,12 +368,8 @@ class Recorder:
         """
         write = self._pose
         if write is None:
-            entry = self._channels.get("/tf") or self._channel("/tf")
-            write = self._pose = wire.pose_writer(entry[2], entry[0], self._last, self.centre_height_m)
-        try:
-            write(t_s, h)
-        except TypeError as e:
-            raise ValueError(f"/tf: {e}") from None
+            write = self._pose = self.tick_writer([("/tf", ("h",))])
+        write(t_s, (h,))
 
     def log_contact(self, t_s: float, point_m, force_N) -> None:
         """Log the finger contact on ``/contact`` as an arrow (``foxglove.SceneUpdate``).
@@ -429,21 +466,21 @@ class Recorder:
             with _signals_deferred():
                 self.finished = True
                 self.status = status
-                channels, self._channels, self._writers = self._channels, {}, {}
-                self._pose = None
+                for slot in self._slots.values():
+                    slot[1] = None  # a writer called from now on raises (_open)
                 record = dict(self.summary)
                 record.update(summary or {})
                 record["status"] = status
                 record["reason"] = str(reason)
                 record.setdefault("end_t_s", self._last[0] * 1e-9)
-                record.setdefault("message_counts", {t: e[0][0] for t, e in channels.items() if e[0][0]})
+                record.setdefault("message_counts", {t: s[0] for t, s in self._slots.items() if s[0]})
                 encoded = md.encode(record)
                 self._writer.flush()  # the last chunk goes before the summary record
                 self._writer.write_metadata("summary", encoded)
                 self._writer.close()
                 done = True
-                for entry in channels.values():
-                    entry[1].close()
+                for channel in self._channels.values():
+                    channel.close()
         finally:
             if done:
                 self._file.finalised()
