@@ -60,6 +60,21 @@ def test_contact_point_and_force_at_several_points(calibration, tmp_path, alpha_
     assert m["hold_stiffness_N_per_mm"] == pytest.approx(5.0, rel=0.05)
 
 
+def test_servo_compensation_renders_kd_while_loading(calibration, tmp_path):
+    """At K_d = 5 N/mm the paper's Eq. 11 alone is soft while the force rises (the servo's own
+    compliance, Eq. 12.b); the experiment file's compensation brings the loading slope to K_d."""
+    err = {}
+    for g in (0.0, None):
+        over = {} if g is None else {"servo_compensation": g}
+        s = run_experiment(get_experiment("compliance-display"),
+                           RunOptions("compliance-display", overrides=over, calibration=calibration,
+                                      out=tmp_path / f"cd{g}", progress=False))
+        assert s["status"] == "completed", s["reason"]
+        err[g] = s["metrics"]["stiffness_err_pct"]
+    assert err[None] < 15            # the issue's check at the default contact point
+    assert err[0.0] > 2 * err[None]  # and it is the compensation that does it
+
+
 def test_a_push_beyond_the_stroke_ends_safely(calibration, tmp_path):
     s = run_experiment(get_experiment("compliance-display"),
                        RunOptions("compliance-display", overrides={"kd_N_per_mm": 1.0}, calibration=calibration,

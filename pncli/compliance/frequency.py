@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pncli.compliance.servo import r_with_compensation, servo_compliance_rate
+
 __all__ = ["r_model", "eq17"]
 
 
@@ -21,8 +23,14 @@ def eq17(s, K_i: float, T_2: float, T_1: float):
     return K_i * (1 + T_2 * s) ** 2 / (s * (1 + T_1 * s))
 
 
-def r_model(f_hz, imp: tuple[float, float, float], jtj_ii: float, wn: float, zeta: float, K_axis: float):
-    """Eq. 12.b's diagonal entry for one axis at ``f_hz`` (complex, N/m)."""
+def r_model(f_hz, imp: tuple[float, float, float], jtj_ii: float, wn: float, zeta: float, K_axis: float,
+            gamma: float = 0.0, T_f_s: float = 0.1):
+    """Eq. 12.b's diagonal entry for one axis at ``f_hz`` (complex, N/m).
+
+    ``gamma > 0``: with the display's servo-compliance compensation
+    (:mod:`pncli.compliance.servo`); ``gamma = 0`` is the paper's ``L / (1 + L/K)``.
+    """
     s = 2j * np.pi * np.asarray(f_hz, float)
     L = eq17(s, *imp) * jtj_ii * wn * wn / (s + 2 * zeta * wn)
-    return L / (1 + L / K_axis)
+    tau = servo_compliance_rate(imp[0], [jtj_ii] * 3, [wn] * 3, [zeta] * 3)[0]
+    return r_with_compensation(L, K_axis, gamma, tau, T_f_s, s)

@@ -41,6 +41,7 @@ DISCRETISATION = {
     "Q": "bilinear",
     "Q_nominal": "bilinear",
     "C2": "bilinear",
+    "C_s": "bilinear",   # the display's servo-compliance compensation (pncli.compliance.servo)
 }
 
 
@@ -85,6 +86,7 @@ class PositionController:
         self.C2 = DiagonalBlock([tf_c2(cp.m_n_kg, cp.b_n_N_s_per_m, cp.area_m2, cp.T_p_s, cp.T_c_s)] * 6,
                                 dt, DISCRETISATION["C2"], "C2")
         self.Kinv = np.zeros((6, 6))
+        self._comp = None
         self._started = False
         self._pi = np.zeros(6)
         self.h = np.zeros(6)
@@ -94,6 +96,22 @@ class PositionController:
     def set_compliance(self, Kinv: np.ndarray) -> None:
         """Set ``K^-1`` of Eq. 11 (6x6, m/N and rad/(N m)); zero for position control."""
         self.Kinv = np.asarray(Kinv, float).reshape(6, 6)
+
+    def set_compensation(self, tfs) -> None:
+        """Cancel part of the servo's own compliance in Eq. 11 (x, y, z; ours, not the paper's).
+
+        ``tfs``: three continuous ``(num, den)``, ``γ C_s`` of :mod:`pncli.compliance.servo`;
+        ``H_d = H_r − K⁻¹ F_m + γ C_s F_m``.  ``None`` returns to the paper's Eq. 11.
+        """
+        self._comp = None if tfs is None else DiagonalBlock(tfs, self.cp.period_s, DISCRETISATION["C_s"],
+                                                           "gamma C_s")
+
+    def compliance_step(self, h_ref, f_m) -> np.ndarray:
+        """One sample of Eq. 11, ``H_d = H_r − K⁻¹ F_m``, plus the compensation when one is set."""
+        h_d = h_ref - self.Kinv @ f_m
+        if self._comp is not None:
+            h_d[:3] += self._comp.step(f_m[:3])
+        return h_d
 
     def _start(self, sample: SensorSample, h_ref):
         l = sample.rod_m
@@ -168,7 +186,7 @@ class PositionController:
             raise KinematicsError(f"forward kinematics did not converge at t = {sample.t_s:.3f} s "
                                   f"(residual {res:.3g} m after {it} iterations)")
         self.h = h
-        h_d_wanted = h_ref if f_m is None else h_ref - self.Kinv @ np.asarray(f_m, float)
+        h_d_wanted = h_ref if f_m is None else self.compliance_step(h_ref, np.asarray(f_m, float))
         h_d = self.clamp_to_stroke(h_d_wanted)
         n_w = float(np.linalg.norm(h_d_wanted))
         clamp = float(np.linalg.norm(h_d) / n_w) if n_w > 0 else 1.0

@@ -24,7 +24,7 @@ from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, complian
 from pncli.config.schema import param
 from pncli.errors import PncliError, RunAborted
 from pncli.experiments.base import Check, Experiment
-from pncli.experiments.phases import lift_reference, use_reference_model
+from pncli.experiments.phases import lift_reference, use_reference_model, use_servo_compensation
 from pncli.plant.rig import FingerContact
 
 __all__ = ["ComplianceDisplay", "push_profile"]
@@ -37,6 +37,10 @@ class ComplianceParams:
     zeta: tuple[float, ...] = param((1.0,) * 6, unit="1", positive=True,
                                     help="equal on x, y, z: Eq. 13's argument needs the same C1 on the three axes")
     kd_N_per_mm: float = param(5.0, unit="N/mm", help="desired stiffness K_d")
+    servo_compensation: float = param(0.0, unit="1", min=0.0, max=1.0,
+                                      help="fraction of the servo's own compliance cancelled (0: the paper's Eq. 11)")
+    compensation_filter_s: float = param(0.1, unit="s", positive=True,
+                                         help="time constant of the compensation's derivative filter")
     alpha_deg: float = param(-120.0, unit="deg", min=-180.0, max=360.0)
     beta_deg: float = param(60.0, unit="deg", help="elevation of the contact point, 0 < beta <= 90")
     peak_N: float = param(10.0, unit="N", positive=True, help="peak of the push")
@@ -161,6 +165,7 @@ class ComplianceDisplay(Experiment):
         s.run(int(round(p.tare_s / cp.period_s)), ref)
         est.end_tare()
         ctl.set_compliance(compliance_matrix(self._K(math.pi / 2)))
+        use_servo_compensation(ctx, p.servo_compensation, p.compensation_filter_s, self._cal.K_i)
         plant = getattr(ctx.backend, "plant", None)
         if plant is not None:   # on the simulator the finger is part of the plant; on a rig it is a person
             plant.set_finger(FingerContact(alpha, beta, push_profile(p, self.t_push + (first.t_s or 0.0))))

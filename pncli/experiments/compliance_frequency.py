@@ -19,7 +19,7 @@ from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, complian
 from pncli.config.schema import param
 from pncli.errors import PncliError
 from pncli.experiments.base import Check, Experiment
-from pncli.experiments.phases import lift_reference, use_reference_model
+from pncli.experiments.phases import lift_reference, use_reference_model, use_servo_compensation
 from pncli.plant.rig import FingerContact
 
 __all__ = ["ComplianceFrequency"]
@@ -34,6 +34,10 @@ class FreqParams:
     zeta: tuple[float, ...] = param((1.0,) * 6, unit="1", positive=True,
                                     help="equal on x, y, z: Eq. 13's argument needs the same C1 on the three axes")
     kd_N_per_mm: float = param(5.0, unit="N/mm", positive=True)
+    servo_compensation: float = param(0.0, unit="1", min=0.0, max=1.0,
+                                      help="fraction of the servo's own compliance cancelled (0: the paper's Eq. 11)")
+    compensation_filter_s: float = param(0.1, unit="s", positive=True,
+                                         help="time constant of the compensation's derivative filter")
     beta_for_K_deg: float = param(60.0, unit="deg", min=0.0, max=90.0, help="beta that sets K (Eq. 14-16)")
     stiffness_rule: str = param("displacement-norm", choices=STIFFNESS_RULES)
     freqs_hz: tuple[float, ...] = param((0.05, 0.1, 0.2, 0.4, 0.8, 1.6), help="excited frequencies, multiples of 1/period_s")
@@ -101,6 +105,7 @@ class ComplianceFrequency(Experiment):
             raise PncliError("compliance-frequency needs the simulated finger (a person cannot push a multisine)")
         Kinv = compliance_matrix(self._K())
         s.ctl.set_compliance(Kinv)
+        use_servo_compensation(ctx, p.servo_compensation, p.compensation_filter_s, ctx.calibration["K_i"])
         for a in p.axes:
             al, be = _DIRS[a]
             t0 = s.t_s
@@ -146,7 +151,7 @@ class ComplianceFrequency(Experiment):
             out[a] = -F[idx] * Gr / H[idx]
         return out
 
-    def _model(self, reader, f_hz):
+    def _model(self, reader, f_hz, gamma=None):
         cal = reader.metadata.get("calibration") or {}
         cp = reader.metadata.get("controller", {})
         Tq, Tp, bn = cp["T_q_s"], cp["T_p_s"], cp["b_n_N_s_per_m"]
@@ -155,7 +160,9 @@ class ComplianceFrequency(Experiment):
         K = self._K()
         wn = cp["wn_rad_per_s"]
         zeta = cp["zeta"]
-        return {a: r_model(f_hz, imp, jtj[i], wn[i], zeta[i], K[i]) for i, a in enumerate("xyz")}, K
+        g = self.p.servo_compensation if gamma is None else gamma
+        T_f = self.p.compensation_filter_s
+        return {a: r_model(f_hz, imp, jtj[i], wn[i], zeta[i], K[i], g, T_f) for i, a in enumerate("xyz")}, K
 
     def analyse(self, reader):
         meas = self._measured(reader)
@@ -184,8 +191,14 @@ class ComplianceFrequency(Experiment):
         model, K = self._model(reader, f)
         fig, axs = new_figure(1, 1, w=6.0, h_per_row=3.6)
         ax = axs[0, 0]
+        g = self.p.servo_compensation
+        paper = self._model(reader, f, gamma=0.0)[0] if g > 0 else {}
         for i, a in enumerate("xyz"):
-            ax.semilogx(f, 20 * np.log10(np.abs(model[a]) / K[i]), "-", color=f"C{i}", label=f"{a}: model, Eq. 12.b")
+            ax.semilogx(f, 20 * np.log10(np.abs(model[a]) / K[i]), "-", color=f"C{i}",
+                        label=f"{a}: model, Eq. 12.b" + (f" + compensation {g:g}" if g > 0 else ""))
+            if a in paper:
+                ax.semilogx(f, 20 * np.log10(np.abs(paper[a]) / K[i]), ":", color=f"C{i}", lw=1.2,
+                            label=f"{a}: the paper's Eq. 11 (model)")
             if a in meas:
                 ax.semilogx(self.p.freqs_hz, 20 * np.log10(np.abs(meas[a]) / K[i]), "o", color=f"C{i}", ms=5,
                             label=f"{a}: measured on the rig")

@@ -6,9 +6,10 @@ import dataclasses
 
 import numpy as np
 
+from pncli.compliance.servo import compensation_tf, servo_compliance_rate
 from pncli.errors import PncliError
 
-__all__ = ["lift_reference", "use_reference_model"]
+__all__ = ["lift_reference", "use_reference_model", "use_servo_compensation"]
 
 
 def use_reference_model(ctx, wn_rad_per_s, zeta, where) -> None:
@@ -21,6 +22,19 @@ def use_reference_model(ctx, wn_rad_per_s, zeta, where) -> None:
         raise PncliError(f"{where}: 'parameters.wn_rad_per_s' and 'parameters.zeta' need 6 entries "
                          "(x, y, z, roll, pitch, yaw)")
     ctx.cp = dataclasses.replace(ctx.cp, wn_rad_per_s=tuple(wn_rad_per_s), zeta=tuple(zeta))
+
+
+def use_servo_compensation(ctx, gamma: float, T_f_s: float, K_imp_N_per_m: float) -> None:
+    """Give the controller the display's servo-compliance compensation (``γ = 0``: none).
+
+    ``τ`` from the calibration's ``K_imp``, the geometry's ``JᵀJ`` at home and the controller's
+    ``C1`` (:mod:`pncli.compliance.servo`); the rig's truth is never read.
+    """
+    if gamma <= 0:
+        ctx.session.ctl.set_compensation(None)
+        return
+    tau = servo_compliance_rate(K_imp_N_per_m, np.diag(ctx.geometry.jtj()), ctx.cp.wn_rad_per_s, ctx.cp.zeta)
+    ctx.session.ctl.set_compensation(compensation_tf(gamma, tau, T_f_s))
 
 
 def lift_reference(h0: np.ndarray, lift_s: float):
