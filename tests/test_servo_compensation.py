@@ -25,7 +25,7 @@ def test_compensation_removes_its_fraction_of_the_servo_compliance_at_low_freque
     f = np.array([1e-3, 3e-3])
     R = r_model(f, IMP, 0.955, 8.0, 1.0, K, gamma, 0.1)
     s = 2j * np.pi * f
-    tau = servo_compliance_rate(IMP[0], [0.955] * 3, [8.0] * 3, [1.0] * 3)[0]
+    tau = servo_compliance_rate(IMP[0], 0.955, 8.0, 1.0)
     assert tau == pytest.approx(2.0 / (626.0 * 0.955 * 8.0))
     # 1/R - 1/K is the servo's compliance left: (1 - gamma) tau s at low frequency
     left = (1 / R - 1 / K) / (tau * s)

@@ -32,5 +32,4 @@ def r_model(f_hz, imp: tuple[float, float, float], jtj_ii: float, wn: float, zet
     """
     s = 2j * np.pi * np.asarray(f_hz, float)
     L = eq17(s, *imp) * jtj_ii * wn * wn / (s + 2 * zeta * wn)
-    tau = servo_compliance_rate(imp[0], [jtj_ii] * 3, [wn] * 3, [zeta] * 3)[0]
-    return r_with_compensation(L, K_axis, gamma, tau, T_f_s, s)
+    return r_with_compensation(L, K_axis, gamma, servo_compliance_rate(imp[0], jtj_ii, wn, zeta), T_f_s, s)

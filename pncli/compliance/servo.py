@@ -28,12 +28,9 @@ import numpy as np
 __all__ = ["servo_compliance_rate", "compensation_tf", "r_with_compensation"]
 
 
-def servo_compliance_rate(K_imp_N_per_m: float, jtj_diag, wn_rad_per_s, zeta) -> np.ndarray:
-    """``τ_i = 2ζ_i / (K_imp (JᵀJ)_ii ω_n,i)`` for x, y, z (m per N/s): ``L_i⁻¹ ≈ τ_i s``."""
-    jtj = np.asarray(jtj_diag, float)[:3]
-    wn = np.asarray(wn_rad_per_s, float)[:3]
-    z = np.asarray(zeta, float)[:3]
-    return 2.0 * z / (K_imp_N_per_m * jtj * wn)
+def servo_compliance_rate(K_imp_N_per_m: float, jtj_ii, wn_rad_per_s, zeta):
+    """``τ_i = 2ζ_i / (K_imp (JᵀJ)_ii ω_n,i)`` (m per N/s): ``L_i⁻¹ ≈ τ_i s``; per axis, elementwise."""
+    return 2.0 * zeta / (K_imp_N_per_m * jtj_ii * wn_rad_per_s)
 
 
 def compensation_tf(gamma: float, tau, T_f_s: float) -> list:

@@ -24,23 +24,16 @@ from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, complian
 from pncli.config.schema import param
 from pncli.errors import PncliError, RunAborted
 from pncli.experiments.base import Check, Experiment
-from pncli.experiments.phases import lift_reference, use_reference_model, use_servo_compensation
+from pncli.experiments.phases import (DisplayLawParams, lift_reference, use_reference_model,
+                                     use_servo_compensation)
 from pncli.plant.rig import FingerContact
 
 __all__ = ["ComplianceDisplay", "push_profile"]
 
 
 @dataclass(frozen=True)
-class ComplianceParams:
-    wn_rad_per_s: tuple[float, ...] = param((8.0,) * 6, unit="rad/s", positive=True,
-                                            help="reference model of the position servo (Eq. 1)")
-    zeta: tuple[float, ...] = param((1.0,) * 6, unit="1", positive=True,
-                                    help="equal on x, y, z: Eq. 13's argument needs the same C1 on the three axes")
+class ComplianceParams(DisplayLawParams):
     kd_N_per_mm: float = param(5.0, unit="N/mm", help="desired stiffness K_d")
-    servo_compensation: float = param(0.0, unit="1", min=0.0, max=1.0,
-                                      help="fraction of the servo's own compliance cancelled (0: the paper's Eq. 11)")
-    compensation_filter_s: float = param(0.1, unit="s", positive=True,
-                                         help="time constant of the compensation's derivative filter")
     alpha_deg: float = param(-120.0, unit="deg", min=-180.0, max=360.0)
     beta_deg: float = param(60.0, unit="deg", help="elevation of the contact point, 0 < beta <= 90")
     peak_N: float = param(10.0, unit="N", positive=True, help="peak of the push")

@@ -19,7 +19,8 @@ from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, complian
 from pncli.config.schema import param
 from pncli.errors import PncliError
 from pncli.experiments.base import Check, Experiment
-from pncli.experiments.phases import lift_reference, use_reference_model, use_servo_compensation
+from pncli.experiments.phases import (DisplayLawParams, lift_reference, use_reference_model,
+                                     use_servo_compensation)
 from pncli.plant.rig import FingerContact
 
 __all__ = ["ComplianceFrequency"]
@@ -28,16 +29,8 @@ _DIRS = {"x": (0.0, 0.0), "y": (90.0, 0.0), "z": (0.0, 90.0)}  # (alpha, beta) d
 
 
 @dataclass(frozen=True)
-class FreqParams:
-    wn_rad_per_s: tuple[float, ...] = param((8.0,) * 6, unit="rad/s", positive=True,
-                                            help="reference model of the position servo (Eq. 1)")
-    zeta: tuple[float, ...] = param((1.0,) * 6, unit="1", positive=True,
-                                    help="equal on x, y, z: Eq. 13's argument needs the same C1 on the three axes")
+class FreqParams(DisplayLawParams):
     kd_N_per_mm: float = param(5.0, unit="N/mm", positive=True)
-    servo_compensation: float = param(0.0, unit="1", min=0.0, max=1.0,
-                                      help="fraction of the servo's own compliance cancelled (0: the paper's Eq. 11)")
-    compensation_filter_s: float = param(0.1, unit="s", positive=True,
-                                         help="time constant of the compensation's derivative filter")
     beta_for_K_deg: float = param(60.0, unit="deg", min=0.0, max=90.0, help="beta that sets K (Eq. 14-16)")
     stiffness_rule: str = param("displacement-norm", choices=STIFFNESS_RULES)
     freqs_hz: tuple[float, ...] = param((0.05, 0.1, 0.2, 0.4, 0.8, 1.6), help="excited frequencies, multiples of 1/period_s")

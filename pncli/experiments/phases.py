@@ -3,13 +3,30 @@
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 
 from pncli.compliance.servo import compensation_tf, servo_compliance_rate
+from pncli.config.schema import param
 from pncli.errors import PncliError
 
-__all__ = ["lift_reference", "use_reference_model", "use_servo_compensation"]
+__all__ = ["DisplayLawParams", "lift_reference", "use_reference_model", "use_servo_compensation"]
+
+
+@dataclass(frozen=True)
+class DisplayLawParams:
+    """The parameters of the compliance law (Eq. 1's C1 and Eq. 11's compensation) that the
+    compliance experiments share; each experiment's own parameters extend them."""
+
+    wn_rad_per_s: tuple[float, ...] = param((8.0,) * 6, unit="rad/s", positive=True,
+                                            help="reference model of the position servo (Eq. 1)")
+    zeta: tuple[float, ...] = param((1.0,) * 6, unit="1", positive=True,
+                                    help="equal on x, y, z: Eq. 13's argument needs the same C1 on the three axes")
+    servo_compensation: float = param(0.0, unit="1", min=0.0, max=1.0,
+                                      help="fraction of the servo's own compliance cancelled (0: the paper's Eq. 11)")
+    compensation_filter_s: float = param(0.1, unit="s", positive=True,
+                                         help="time constant of the compensation's derivative filter")
 
 
 def use_reference_model(ctx, wn_rad_per_s, zeta, where) -> None:
@@ -33,7 +50,8 @@ def use_servo_compensation(ctx, gamma: float, T_f_s: float, K_imp_N_per_m: float
     if gamma <= 0:
         ctx.session.ctl.set_compensation(None)
         return
-    tau = servo_compliance_rate(K_imp_N_per_m, np.diag(ctx.geometry.jtj()), ctx.cp.wn_rad_per_s, ctx.cp.zeta)
+    tau = servo_compliance_rate(K_imp_N_per_m, np.diag(ctx.geometry.jtj())[:3],
+                                np.asarray(ctx.cp.wn_rad_per_s[:3]), np.asarray(ctx.cp.zeta[:3]))
     ctx.session.ctl.set_compensation(compensation_tf(gamma, tau, T_f_s))
 
 
