@@ -46,7 +46,7 @@ def cli():
 
 # -- geometry --------------------------------------------------------------------------
 @cli.command(short_help="J^T J at the compliance centre beside Eq. 9; the workspace.")
-@click.option("--rig", type=click.Path(), default=None, help="Rig parameter file (default: the packaged rig.toml).")
+@click.option("--rig", default=None, metavar="paper|light|PATH", help="Rig: a preset (paper, the default; light) or a rig file PATH.")
 @click.option("--fit", is_flag=True, help="Refit a symmetric geometry to Eq. 9 and print it (TOML).")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 def geometry(rig, fit, as_json):
@@ -185,8 +185,10 @@ def run_all(as_json, **kw):
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--config", type=click.Path(), default=None, help="Experiment file.")
 @click.option("--calibration", type=click.Path(), default=None, help="Calibration from `pncli identify --save`.")
+@click.option("--rig", default=None, metavar="paper|light|PATH",
+              help="Rig: a preset (paper, the default; light) or a rig file PATH.")
 @click.option("--json", "as_json", is_flag=True, help="Print the table as JSON records.")
-def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration, as_json):
+def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration, rig, as_json):
     """Run EXPERIMENT over a grid of parameters, each point with its own record.
 
     EXPERIMENT is an experiment name, or a sweep plan file (experiments/sweep-*.toml with
@@ -218,7 +220,7 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
     bar = None if as_json else _Progress(n, f"{'sweep ' + experiment:>18s}")
     try:
         res = run_sweep(experiment, grid, Path(out), scheduler=scheduler, workers=workers, seed=seed,
-                        config=config, progress=bar.update if bar else None, calibration=calibration)
+                        config=config, progress=bar.update if bar else None, calibration=calibration, rig=rig)
     finally:
         if bar:
             bar.close()

@@ -226,6 +226,14 @@ def test_identify_run(identified, geometry, cp):
     assert m["coherence_min"] > 0.9 and m["rod_excursion_mm"] < 7.0
     # Eq. 4 of the controller fitted by Eq. 17 is near the paper's Eq. 17 (reconstruction notes §2)
     assert m["K_i_model_vs_paper_pct"] < 15 and m["T2_model_vs_paper_pct"] < 15
+    # on the paper preset the link is the observer's nominal model: the identified impedance follows
+    # Eq. 4 and the paper's Eq. 17 within 10 % (the light preset's does not, docs/identify.md)
+    assert m["K_i_fit_vs_model_pct"] < 10 and m["T2_fit_vs_model_pct"] < 10
+    assert abs(m["K_i"] / 460 - 1) < 0.1 and abs(m["T2"] / 0.047 - 1) < 0.1
+    # the loop's lag with the link moving is the controller's T_p (C2's lead, Eq. 4's G_p), and it is
+    # not the blocked-rod step's (test_pressure_loop)
+    assert m["T_p_moving_s"] == pytest.approx(cp.T_p_s, rel=0.5)
+    assert m["T_p_moving_s"] < 0.5 * cp.T_p_blocked_s
     # the identified impedance is ~ K_i / s at the lowest line (phase near -90 deg)
     assert m["lines"]["phase_id_deg"][0] < -80
     cal = load_calibration(d / "cal.toml", geometry, cp)
@@ -254,20 +262,31 @@ def test_identify_analysis_from_record_alone(identified, tmp_path):
     assert exp.figures(rd, tmp_path)[0].is_file()
 
 
-def test_force_estimation_with_calibration_beats_model(identified, tmp_path):
-    """Identify the real I_mp, then estimate with it: the slow push is within 10 % (Fig. 9b)."""
+def test_force_estimation_on_the_paper_rig_and_the_light_contrast(identified, tmp_path):
+    """Fig. 9(b): on the paper preset the estimate is within 10 % of peak with its shipped calibration
+    and with a fresh identification; on the light preset Eq. 4's model misses and the identified
+    calibration is what makes the push right (docs/identify.md)."""
+    from pncli.config.presets import preset_paths
     from pncli.estimation.cli import run_force_estimation
     _, d = identified
     runs = {}
-    for tag, extra in (("model", []), ("cal", ["--calibration", str(d / "cal.toml")])):
+    light_cp = str(preset_paths("light").controller)
+    for tag, extra in (("preset", []), ("cal", ["--calibration", str(d / "cal.toml")]),
+                       ("light_model", ["--rig", "light", "--controller", light_cp]),
+                       ("light_preset", ["--rig", "light"])):
         r = CliRunner().invoke(run_force_estimation, ["--json", "--out", str(tmp_path / tag)] + extra)
         assert r.exit_code == 0, r.output
         runs[tag] = json.loads(r.output)
-    cal, model = runs["cal"]["metrics"], runs["model"]["metrics"]
+    assert [runs[t]["calibration_origin"] for t in runs] == ["preset", "file", "model", "preset"]
+    assert runs["light_model"]["warnings"] and "no identified calibration" in runs["light_model"]["warnings"][0]
+    assert "warnings" not in runs["preset"]
+    for t in ("preset", "cal"):
+        m = runs[t]["metrics"]
+        assert m["push"]["rms_err_pct_of_peak"] < 10 and m["sine"]["rms_err_pct_of_peak"] < 10, t
+        assert abs(m["push"]["lag_ms"]) < 10
     assert runs["cal"]["metrics"]["impedance"]["source"] == "identified"
-    assert cal["push"]["rms_err_pct_of_peak"] < 10
-    assert cal["push"]["rms_err_pct_of_peak"] < model["push"]["rms_err_pct_of_peak"]
-    assert abs(cal["push"]["lag_ms"]) < 10
+    lm, lp = runs["light_model"]["metrics"], runs["light_preset"]["metrics"]
+    assert lp["push"]["rms_err_pct_of_peak"] < 10 < lm["push"]["rms_err_pct_of_peak"]
     assert [Path(f).name for f in runs["cal"]["figures"]] == ["fig9b_force_estimation.png"]
     # the online estimate in the record is Eq. 3 recomputed offline from /controller and /sensors
     from pncli.estimation.link_force import link_velocity_error

@@ -1,11 +1,14 @@
-"""The pressure loop G_p: its measured step response against the nominal T_p used by C2 and Eq. 4."""
+"""The pressure loop G_p: its blocked-rod step response against the controller file's T_p_blocked_s."""
 
 import numpy as np
+import pytest
 from scipy.optimize import least_squares
 
 from pncli.backends.sim import SimBackend
+from pncli.config.presets import preset_paths
 from pncli.control.params import load_controller
 from pncli.control.position import PositionController
+from pncli.plant.params import load_rig
 
 
 def measure_pressure_step(rig, cp):
@@ -29,9 +32,14 @@ def measure_pressure_step(rig, cp):
     return tt, y, float(fit.x[0])
 
 
-def test_pressure_loop_reaches_its_command_and_matches_nominal_Tp(rig):
-    cp = load_controller()
+@pytest.mark.parametrize("preset", ["paper", "light"])
+def test_pressure_loop_reaches_its_command_and_matches_the_blocked_rod_Tp(preset):
+    """The blocked-rod step is one of the two time constants of the loop (docs/control.md); the
+    controller file's ``T_p_blocked_s`` must be this measurement.  ``T_p_s`` (C2's lead, Eq. 4's
+    ``G_p``) is the loop's lag with the link moving, measured by ``pncli identify`` (test_identify)."""
+    choice = preset_paths(preset)
+    rig, cp = load_rig(choice.rig), load_controller(choice.controller)
     tt, y, T_fit = measure_pressure_step(rig, cp)
     assert abs(np.mean(y[-20:]) - 1) < 0.01        # integral action: G_p(0) = 1
-    assert abs(T_fit - cp.T_p_s) / cp.T_p_s < 0.2   # the nominal T_p is the measured one
+    assert abs(T_fit - cp.T_p_blocked_s) / cp.T_p_blocked_s < 0.2   # the file's value is the measured one
     assert y.max() < 1.6                            # overshoot bounded (2-sample loop delay)

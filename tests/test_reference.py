@@ -18,9 +18,22 @@ ANGLE_BOUND_DEG = 0.01
 
 
 @pytest.fixture(scope="module")
+def rig():
+    """The light preset: its seals hold the platform, so an open-loop replay of closed-loop duties is
+    well conditioned and the difference measures the integrator.  On the paper preset (0.05 N
+    glass/graphite friction) the same replay drifts open loop: the difference grows after lift-off
+    and grows further with a *tighter* tolerance (4.6 um at rtol 2e-6, 7.6 um at 2e-7), so it
+    measures the replay's sensitivity, not the integrator (docs/simulator-performance.md)."""
+    from pncli.plant.params import load_rig
+    return load_rig("light")
+
+
+@pytest.fixture(scope="module")
 def closed_loop(rig):
     """Duties of a 2 s closed-loop run (lift from rest, x step, roll step), replayed open loop."""
-    x0, duties, X_closed = closed_loop_duties(rig, 2.0)
+    from pncli.config.presets import preset_paths
+    from pncli.control.params import load_controller
+    x0, duties, X_closed = closed_loop_duties(rig, 2.0, cp=load_controller(preset_paths("light").controller))
     return x0, duties, X_closed, integrate_reference(rig, duties, x0)
 
 

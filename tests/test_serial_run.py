@@ -27,7 +27,7 @@ def test_step_response_over_serial_lockstep_matches_the_simulator(tmp_path):
                                       out=tmp_path / f"sim{seed}", progress=False))
             for seed in (0, 1, 2)]
     assert ser["status"] == "completed", ser["reason"]
-    assert all(c["passed"] for c in ser["checks"])
+    assert all(c["passed"] for c in ser["checks"]), [(c["name"], c["value"]) for c in ser["checks"] if not c["passed"]]
     for ax in ("z", "roll"):
         for m in ("rms_dev_pct", "steady_state_err_pct", "max_cross_coupling_pct"):
             # "within noise": inside the spread the simulator itself shows over three seeds, widened

@@ -1,9 +1,8 @@
-"""Parameters of the position control system (Fig. 3), loaded from ``controller.toml``."""
+"""Parameters of the position control system (Fig. 3), loaded from a rig preset's controller file."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 from pncli.config.schema import build, load_toml, param
@@ -23,7 +22,8 @@ class ControllerParams:
     m_n_kg: float = param(unit="kg", positive=True)
     b_n_N_s_per_m: float = param(unit="N s/m", positive=True)
     T_q_s: float = param(unit="s", positive=True)
-    T_p_s: float = param(unit="s", positive=True)
+    T_p_s: float = param(unit="s", positive=True, max=1.0,
+                         help="G_p = 1/(1 + T_p s): C2's lead and Eq. 4's pressure loop, with the link moving")
     T_c_s: float = param(unit="s", positive=True)
     area_m2: float = param(unit="m^2", positive=True)
     spring_preload_N: float = param(unit="N", min=0.0)
@@ -42,20 +42,32 @@ class ControllerParams:
     fk_tolerance_m: float = param(unit="m", positive=True)
     fk_max_iterations: int = param(unit="1", positive=True)
     stroke_margin_m: float = param(unit="m", min=0.0)
+    T_p_blocked_s: float = param(0.0, unit="s", min=0.0, max=1.0,
+                                 help="the pressure loop's step with the rods blocked (tests/test_pressure_loop.py); "
+                                      "for the record, 0: not measured")
     platform_mass_kg: float = param(0.0, unit="kg", min=0.0, help="nominal moving mass (CAD), weight fed forward")
     platform_com_above_centre_m: float = param(0.0, unit="m", help="nominal centre of mass above the compliance centre")
+    platform_inertia_kg_m2: tuple[float, ...] = param((0.0, 0.0, 0.0), unit="kg m^2", min=0.0,
+                                                      help="nominal inertia about the centre of mass (xx, yy, zz)")
+    inertia_feedforward: bool = param(False, help="feed the platform's inertial wrench of the reference model "
+                                                  "forward beyond the m_n that C2 supplies (docs/control.md)")
 
     def validate(self, where: str):
         from pncli.errors import ConfigError
         for nm in ("wn_rad_per_s", "zeta"):
             if len(getattr(self, nm)) != 6:
                 raise ConfigError(f"{where}: '{nm}' needs 6 entries ({', '.join(AXES)})")
+        if len(self.platform_inertia_kg_m2) != 3:
+            raise ConfigError(f"{where}: 'platform_inertia_kg_m2' needs 3 entries (xx, yy, zz)")
 
 
 def default_controller_path() -> Path:
-    return Path(str(resources.files("pncli") / "data" / "controller.toml"))
+    """The default rig preset's controller file."""
+    from pncli.config.presets import preset_paths
+    return preset_paths().controller
 
 
 def load_controller(path: str | Path | None = None) -> ControllerParams:
+    """Load a controller file (default: the default rig preset's controller)."""
     p = Path(path) if path is not None else default_controller_path()
     return build(ControllerParams, load_toml(p), str(p))

@@ -85,6 +85,12 @@ class PositionController:
                                 DISCRETISATION["Q_nominal"], "Q (m_n s + b_n)")
         self.C2 = DiagonalBlock([tf_c2(cp.m_n_kg, cp.b_n_N_s_per_m, cp.area_m2, cp.T_p_s, cp.T_c_s)] * 6,
                                 dt, DISCRETISATION["C2"], "C2")
+        # the reference model's acceleration, s^2 G_r H_d, for the inertial feed-forward
+        self.Acc = DiagonalBlock([(np.polymul(tf_second_order(w, z)[0], [1.0, 0.0, 0.0]),
+                                   tf_second_order(w, z)[1]) for w, z in zip(cp.wn_rad_per_s, cp.zeta)],
+                                 dt, DISCRETISATION["C1"], "s^2 G_r")
+        self._M = geometry.platform_mass_matrix(cp.platform_mass_kg, cp.platform_com_above_centre_m,
+                                                cp.platform_inertia_kg_m2)
         self.Kinv = np.zeros((6, 6))
         self._comp = None
         self._started = False
@@ -125,6 +131,7 @@ class PositionController:
         self.C2.reset(np.zeros(6))
         self.C1.reset(np.zeros(6))
         self.Gr.reset(self.h)
+        self.Acc.reset(self.h)
         self._started = True
 
     def clamp_to_stroke(self, h_d: np.ndarray) -> np.ndarray:
@@ -149,6 +156,15 @@ class PositionController:
         if cp.platform_mass_kg <= 0:
             return np.zeros(6)
         return self.geo.weight_link_forces(h, cp.platform_mass_kg, cp.platform_com_above_centre_m, 9.81)
+
+    def _inertial_links(self, J, acc) -> np.ndarray:
+        """Link forces of the platform's inertia for the reference model's acceleration, less C2's share.
+
+        ``f = J^-T M a - m_n J a``: C2 already accelerates ``m_n`` per link (its ``m_n s`` term on
+        ``sL_d``); this adds the rest of the coupled mass matrix ``M`` about the compliance centre
+        (from the nominal mass, centre of mass and inertia), the way the weight is fed forward.
+        """
+        return np.linalg.solve(J.T, self._M @ acc) - self.cp.m_n_kg * (J @ acc)
 
     def _pressure_loop(self, p_cmd, p_meas):
         """G_p: valve inverse feed-forward plus PI on the pressure error, anti-windup.
@@ -198,6 +214,9 @@ class PositionController:
         self._l_prev = l.copy()
         AP = cp.area_m2 * sample.pressure_Pa
         f_known = self._known_force(l, h)
+        acc = self.Acc.step(h_d)
+        if cp.inertia_feedforward:
+            f_known = f_known + self._inertial_links(J, acc)
         dob = self.Q.step(AP - f_known) - self.QN.step(v)
         p_ff = self.C2.step(sld)
         p_cmd = np.clip(p_ff + (dob + f_known) / cp.area_m2, 0.0, cp.supply_gauge_Pa)

@@ -51,6 +51,13 @@ def geometry_fingerprint(geometry) -> str:
     return _digest(vals)
 
 
+def rig_fingerprint(rig) -> str:
+    """A short hash of every simulated-rig parameter (a preset's shipped calibration goes stale with it)."""
+    import json
+    text = json.dumps(rig.to_dict(), sort_keys=True, default=float)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def controller_fingerprint(cp) -> str:
     """A short hash of the controller parameters that enter Eq. 4."""
     return _digest([cp.period_s, cp.m_n_kg, cp.b_n_N_s_per_m, cp.T_q_s, cp.T_p_s, cp.T_c_s, cp.area_m2])
@@ -95,6 +102,7 @@ class Calibration:
     coherence_min: float = float("nan")
     geometry_fingerprint: str = ""
     controller_fingerprint: str = ""
+    rig_fingerprint: str = ""
     record: str = ""
     created_utc: str = ""
     path: str = ""
@@ -182,6 +190,8 @@ def save_calibration(path, cal: Calibration) -> Path:
         "geometry": {"fingerprint": cal.geometry_fingerprint},
         "controller": {"fingerprint": cal.controller_fingerprint},
     }
+    if cal.rig_fingerprint:
+        doc["rig"] = {"fingerprint": cal.rig_fingerprint}
     head = ("# pncli link-impedance calibration: Eq. 17, I_mp = K_i (1 + T_2 s)^2 / (s (1 + T_1 s)),\n"
             "# identified by `pncli identify --save` (docs/identify.md). Load with --calibration PATH.\n"
             "# K_i in N/m, T_2 and T_1 in s. The fingerprints tie it to one geometry and controller.\n")

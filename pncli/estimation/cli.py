@@ -65,7 +65,7 @@ def save_from_summary(summary: dict, path: Path, coherence_min: float) -> Path:
                       fmin_hz=m["cal_fmin_hz"], fmax_hz=m["cal_fmax_hz"], fit_rms_db=m["cal_fit_rms_db"],
                       fit_rms_deg=m["cal_fit_rms_deg"], coherence_min=m["cal_coherence_min"],
                       geometry_fingerprint=fp.get("geometry", ""), controller_fingerprint=fp.get("controller", ""),
-                      record=str(summary.get("record", "")))
+                      rig_fingerprint=fp.get("rig", ""), record=str(summary.get("record", "")))
     return save_calibration(path, cal)
 
 

@@ -95,6 +95,8 @@ class Experiment:
     name: str = ""
     title: str = ""
     Params: type = object
+    #: whether the run uses a link-impedance calibration (``--calibration``, the preset's own, or Eq. 4)
+    uses_calibration: bool = False
 
     def __init__(self, file: ExperimentFile):
         self.file = file

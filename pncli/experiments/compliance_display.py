@@ -24,7 +24,7 @@ from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, complian
 from pncli.config.schema import param
 from pncli.errors import PncliError, RunAborted
 from pncli.experiments.base import Check, Experiment
-from pncli.experiments.phases import (DisplayLawParams, lift_reference, use_reference_model,
+from pncli.experiments.phases import (DisplayLawParams, lift_reference, require_identified_calibration, use_reference_model,
                                      use_servo_compensation)
 from pncli.plant.rig import FingerContact
 
@@ -76,13 +76,15 @@ class ComplianceDisplay(Experiment):
                      "displayed_stiffness_N_per_mm", "hold_stiffness_N_per_mm")
     title = "Fig. 10: compliance display"
     Params = ComplianceParams
+    uses_calibration = True
 
     def validate(self, ctx) -> None:
         p = self.p
         from pncli.estimation.calibration import resolve_calibration
-        self._cal = resolve_calibration(ctx.opts.calibration, ctx.geometry, ctx.cp)
+        self._cal = resolve_calibration(ctx.calibration_path, ctx.geometry, ctx.cp)
         ctx.calibration = self._cal.to_dict()
         use_reference_model(ctx, p.wn_rad_per_s, p.zeta, self.file.path)
+        require_identified_calibration(ctx, p.servo_compensation, self.file.path)
         if not (0.0 < p.beta_deg <= 90.0):
             raise PncliError(f"beta = {p.beta_deg:g} deg is off the shell: allowed 0 < beta <= 90 deg (upper hemisphere)")
         if not (p.kd_N_per_mm > 0 and math.isfinite(p.kd_N_per_mm)):

@@ -19,7 +19,7 @@ from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, complian
 from pncli.config.schema import param
 from pncli.errors import PncliError
 from pncli.experiments.base import Check, Experiment
-from pncli.experiments.phases import (DisplayLawParams, lift_reference, use_reference_model,
+from pncli.experiments.phases import (DisplayLawParams, lift_reference, require_identified_calibration, use_reference_model,
                                      use_servo_compensation)
 from pncli.plant.rig import FingerContact
 
@@ -41,18 +41,22 @@ class FreqParams(DisplayLawParams):
     lift_s: float = param(1.5, unit="s", positive=True)
     settle_s: float = param(1.5, unit="s", positive=True)
     axes: tuple[str, ...] = param(("x", "y", "z"))
+    check_fmax_hz: float = param(0.8, unit="Hz", positive=True,
+                                 help="the measured |R| is checked against its model up to this frequency")
 
 
 class ComplianceFrequency(Experiment):
     name = "compliance-frequency"
     title = "Fig. 7: frequency characteristic of R"
     Params = FreqParams
+    uses_calibration = True
 
     def validate(self, ctx) -> None:
         p = self.p
         use_reference_model(ctx, p.wn_rad_per_s, p.zeta, self.file.path)
+        require_identified_calibration(ctx, p.servo_compensation, self.file.path)
         from pncli.estimation.calibration import resolve_calibration
-        ctx.calibration = resolve_calibration(ctx.opts.calibration, ctx.geometry, ctx.cp).to_dict()
+        ctx.calibration = resolve_calibration(ctx.calibration_path, ctx.geometry, ctx.cp).to_dict()
         for a in p.axes:
             if a not in _DIRS:
                 raise PncliError(f"unknown axis {a!r}; allowed: x, y, z")
@@ -60,6 +64,8 @@ class ComplianceFrequency(Experiment):
             k = f * p.period_s
             if abs(k - round(k)) > 1e-6 or f <= 0 or f >= 0.5 / ctx.cp.period_s:
                 raise PncliError(f"frequency {f:g} Hz must be a positive multiple of 1/period_s below Nyquist")
+        if not any(f <= p.check_fmax_hz + 1e-9 for f in p.freqs_hz):
+            raise PncliError(f"check_fmax_hz {p.check_fmax_hz:g} Hz is below every excited frequency")
         if p.bias_N - len(p.freqs_hz) * p.tone_N <= 0.5:
             raise PncliError("bias_N must exceed the sum of the tones by 0.5 N so that the finger keeps contact")
 
@@ -168,8 +174,13 @@ class ComplianceFrequency(Experiment):
             mm = np.abs(model[a]) / K[i]
             me = np.abs(meas[a]) / K[i]
             err_db = 20 * np.log10(me / mm)
+            band = f <= self.p.check_fmax_hz + 1e-9
             metrics[a] = {"freqs_hz": f.tolist(), "model_norm": mm.tolist(), "measured_norm": me.tolist(),
-                          "max_abs_err_db": float(np.max(np.abs(err_db))), "static_gain_N_per_m": float(K[i])}
+                          "max_abs_err_db": float(np.max(np.abs(err_db))), "static_gain_N_per_m": float(K[i]),
+                          "max_abs_err_db_in_band": float(np.max(np.abs(err_db[band])))}
+            # Fig. 7's model is a claim about the rig: the measured |R| must follow it
+            checks.append(Check(f"{a}.measured_vs_model_db", metrics[a]["max_abs_err_db_in_band"],
+                                self.file.checks.get("measured_vs_model_db", 3.0)))
         spread = [np.max(np.abs(20 * np.log10((np.abs(model[a]) / K[i]) / (np.abs(model["x"]) / K[0]))))
                   for i, a in enumerate("xyz")]
         metrics["model_xyz_spread_db"] = float(max(spread))

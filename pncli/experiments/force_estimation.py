@@ -79,6 +79,7 @@ class ForceEstimation(Experiment):
     name = "force-estimation"
     title = "Fig. 9(b): estimation of the force applied on a link"
     Params = ForceEstimationParams
+    uses_calibration = True
 
     # -- schedule ------------------------------------------------------------------------
     def _times(self) -> dict:
@@ -124,7 +125,7 @@ class ForceEstimation(Experiment):
         nyq = 0.5 / ctx.cp.period_s
         if p.sine_freq_hz >= nyq or p.model_fmax_hz >= nyq:
             raise PncliError(f"frequencies must be below the Nyquist frequency {nyq:g} Hz")
-        cal = resolve_calibration(ctx.opts.calibration, ctx.geometry, ctx.cp, p.model_fmin_hz, p.model_fmax_hz,
+        cal = resolve_calibration(ctx.calibration_path, ctx.geometry, ctx.cp, p.model_fmin_hz, p.model_fmax_hz,
                                   p.T1_s)
         d = cal.to_dict()
         d["discretisation"] = DISCRETISATION

@@ -27,7 +27,7 @@ import numpy as np
 
 from pncli.config.schema import param
 from pncli.errors import PncliError
-from pncli.estimation.calibration import LINKS, controller_fingerprint, geometry_fingerprint
+from pncli.estimation.calibration import LINKS, controller_fingerprint, geometry_fingerprint, rig_fingerprint
 from pncli.estimation.frf import design_multisine, h1_periodic
 from pncli.estimation.impedance import PAPER_K_I, PAPER_T2_S, eq4_analytic, eq4_impedance, fit_eq17
 from pncli.estimation.link_force import link_velocity_error
@@ -129,6 +129,8 @@ class Identify(Experiment):
             raise PncliError("n_periods must be >= 2 (H1 and coherence average over periods)")
         ctx.notes["fingerprints"] = {"geometry": geometry_fingerprint(ctx.geometry),
                                      "controller": controller_fingerprint(ctx.cp)}
+        if ctx.opts.backend == "sim":  # the simulated rig's parameters are known: a preset's calibration
+            ctx.notes["fingerprints"]["rig"] = rig_fingerprint(ctx.rig)
 
     def execute(self, ctx) -> None:
         s = ctx.session
@@ -185,6 +187,10 @@ class Identify(Experiment):
         kw = dict(start_index=k0, n_periods=p.n_periods)
         Gp = (h1_periodic(F, P, dt, p.period_s, f, **kw).H1 / h1_periodic(F, Pc, dt, p.period_s, f, **kw).H1)
         I4_gp = eq4_impedance(f, cp, Gp)
+        # the loop's lag as the link moves: G_p = 1/(1 + T s) fitted to the phase over the calibration
+        # band, tan(-phase) = w T in least squares (C2's lead and Eq. 4's T_p, docs/control.md)
+        wb = 2 * np.pi * f[f <= p.cal_fmax_hz + 1e-9]
+        tp_moving = float(np.sum(wb * np.tan(-np.angle(Gp[:len(wb)]))) / np.sum(wb ** 2))
         mfit = fit_eq17(f, I4, p.T1_s)
         an = eq4_analytic(cp)
         # the band where the observer imposes the nominal model: |Q| >= 0.9, f <= 0.484 / (2 pi T_q)
@@ -195,7 +201,7 @@ class Identify(Experiment):
         home = float(reader.metadata["geometry"]["stroke_m"]) / 2
         dev = lambda I: float(100 * np.max(np.abs(I[cb] / I_id[cb] - 1)))  # noqa: E731
         return dict(f=f, I_id=I_id, coh=frf.coherence, I4=I4, Gp=Gp, I4_gp=I4_gp, fit=fit, mfit=mfit,
-                    analytic=an, cp=cp, f_dob=f_dob, calfit=calfit, cal_coh_min=float(np.min(frf.coherence[cb])),
+                    analytic=an, cp=cp, f_dob=f_dob, T_p_moving_s=tp_moving, calfit=calfit, cal_coh_min=float(np.min(frf.coherence[cb])),
                     dev_eq4_pct=dev(I4), dev_eq4_gp_pct=dev(I4_gp), F=F[seg],
                     rod_excursion_m=float(np.max(np.abs(rod[seg, i] - home))),
                     rod_all_excursion_m=float(np.max(np.abs(rod[seg] - home))), dt=dt)
@@ -219,6 +225,7 @@ class Identify(Experiment):
             "cal_fit_rms_deg": r["calfit"].rms_deg, "cal_fmin_hz": self.p.fmin_hz, "cal_fmax_hz": self.p.cal_fmax_hz,
             "cal_coherence_min": r["cal_coh_min"],
             "dob_band_hz": r["f_dob"],
+            "T_p_moving_s": r["T_p_moving_s"], "T_p_controller_s": float(r["cp"].T_p_s),
             # diagnostics over the calibration band: max |I / I_id - 1| (complex), % of Eq. 4 with the
             # design G_p = 1/(1 + T_p s) and of Eq. 4 with G_p as measured in this run
             "eq4_vs_id_cal_band_pct": r["dev_eq4_pct"], "eq4_measured_Gp_vs_id_cal_band_pct": r["dev_eq4_gp_pct"],

@@ -11,7 +11,8 @@ from pncli.compliance.servo import compensation_tf, servo_compliance_rate
 from pncli.config.schema import param
 from pncli.errors import PncliError
 
-__all__ = ["DisplayLawParams", "lift_reference", "use_reference_model", "use_servo_compensation"]
+__all__ = ["DisplayLawParams", "lift_reference", "require_identified_calibration", "use_reference_model",
+           "use_servo_compensation"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,18 @@ def use_reference_model(ctx, wn_rad_per_s, zeta, where) -> None:
         raise PncliError(f"{where}: 'parameters.wn_rad_per_s' and 'parameters.zeta' need 6 entries "
                          "(x, y, z, roll, pitch, yaw)")
     ctx.cp = dataclasses.replace(ctx.cp, wn_rad_per_s=tuple(wn_rad_per_s), zeta=tuple(zeta))
+
+
+def require_identified_calibration(ctx, gamma: float, where) -> None:
+    """Refuse the servo compensation (``γ > 0``) on a link impedance that was never identified.
+
+    The compensation cancels ``γ τ`` of the servo's compliance with ``τ`` from ``K_imp``; with Eq. 4's
+    model on a rig that is not its nominal model, the display then resonates (docs/compliance.md).
+    """
+    if gamma > 0 and ctx.calibration_origin == "model":
+        raise PncliError(f"{where}: servo_compensation = {gamma:g} needs an identified link impedance: pass "
+                         "--calibration FILE (from `pncli identify --save`) or run a packaged --rig preset on the "
+                         "simulator; or set servo_compensation = 0 (the paper's Eq. 11)")
 
 
 def use_servo_compensation(ctx, gamma: float, T_f_s: float, K_imp_N_per_m: float) -> None:

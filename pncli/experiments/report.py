@@ -164,10 +164,11 @@ def run_all(kw: dict, as_json: bool) -> dict:
         for g in grids:
             n, v = parse_grid_arg(g)
             axes[resolve_name(n, cls.Params)] = v
-        res = run_sweep(exp, Grid(axes), root / Path(plan).stem, calibration=str(cal_path) if cal_path.is_file() else None)
+        res = run_sweep(exp, Grid(axes), root / Path(plan).stem, seed=kw.get("seed", 0),
+                        calibration=str(cal_path) if cal_path.is_file() else None, rig=kw.get("rig"))
         sweeps.append({"plan": plan, "experiment": exp, "grid": axes, "parquet": str(res.parquet),
                        "figure": str(res.figure) if res.figure else None, "table": res.table})
-    g_rows, g_checks = _geometry_rows()
+    g_rows, g_checks = _geometry_rows(kw.get("rig"))
     checks = g_checks + [dict(c, name=f"{s['label']}.{c['name']}") for s in summaries for c in s["checks"]]
     wall = time.perf_counter() - t0
     lines = ["# pncli: the paper's experiments", "",

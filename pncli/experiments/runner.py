@@ -23,13 +23,14 @@ import numpy as np
 
 from pncli import __version__
 from pncli.backends.base import SAFE_DUTIES, LinkLost
-from pncli.control.params import ControllerParams, load_controller, default_controller_path
+from pncli.config.presets import resolve_rig
+from pncli.control.params import ControllerParams, load_controller
 from pncli.control.position import PositionController
 from pncli.errors import PncliError, RunAborted
 from pncli.experiments.base import experiments_dir, load_experiment_file
 from pncli.experiments.session import Session
 from pncli.kinematics.geometry import StewartGeometry
-from pncli.plant.params import load_rig, default_rig_path
+from pncli.plant.params import load_rig
 
 __all__ = ["RunOptions", "RunContext", "run_experiment", "new_run_dir", "git_revision"]
 
@@ -65,6 +66,8 @@ class RunContext:
     session: Session | None = None
     run_dir: Path | None = None
     calibration: dict | None = None
+    calibration_path: Path | None = None
+    calibration_origin: str = "model"
     notes: dict = field(default_factory=dict)
 
 
@@ -102,6 +105,22 @@ def _make_backend(opts: RunOptions, rig):
     raise PncliError(f"unknown backend {opts.backend!r}; allowed: sim, serial")
 
 
+def choose_calibration(opts: RunOptions, choice) -> tuple[Path | None, str]:
+    """The one rule for a run's link impedance (docs/identify.md, "Which calibration a run uses").
+
+    ``--calibration FILE`` wins (``"file"``).  Otherwise a simulated run on a packaged preset
+    with the preset's own controller uses the calibration identified on that preset and shipped
+    with it (``"preset"``).  Anything else, a serial rig above all, falls back to Eq. 4 of the
+    controller (``"model"``), and the summary warns.
+    """
+    if opts.calibration:
+        return Path(opts.calibration), "file"
+    if opts.backend == "sim" and choice.preset is not None and choice.calibration is not None \
+            and not opts.controller:
+        return choice.calibration, "preset"
+    return None, "model"
+
+
 def _json_default(o):
     if isinstance(o, (np.floating, np.integer)):
         return o.item()
@@ -121,12 +140,15 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
         raise PncliError(f"unknown backend {opts.backend!r}; allowed: sim, serial")
     cfg_path = Path(opts.config) if opts.config else experiments_dir() / f"{exp_cls.name}.toml"
     efile = load_experiment_file(cfg_path, exp_cls.Params, opts.overrides)
-    rig_path = Path(opts.rig) if opts.rig else default_rig_path()
+    choice = resolve_rig(opts.rig)
+    rig_path = choice.rig
     rig = load_rig(rig_path)
-    cp_path = Path(opts.controller) if opts.controller else default_controller_path()
+    cp_path = Path(opts.controller) if opts.controller else choice.controller
     cp = load_controller(cp_path)
     geometry = StewartGeometry(rig.geometry, rig.cylinder.stroke_m)
-    ctx = RunContext(opts=opts, rig=rig, cp=cp, geometry=geometry)
+    cal_path, cal_origin = choose_calibration(opts, choice)
+    ctx = RunContext(opts=opts, rig=rig, cp=cp, geometry=geometry, calibration_path=cal_path,
+                     calibration_origin=cal_origin)
     exp = exp_cls(efile)
     exp.validate(ctx)   # bad input stops here: nothing created yet
     cp = ctx.cp
@@ -140,6 +162,7 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     started = _dt.datetime.now(_dt.timezone.utc)
     meta = {
         "run": {"experiment": exp_cls.name, "backend": opts.backend, "seed": opts.seed,
+                "rig_preset": choice.label, "calibration_origin": cal_origin,
                 "port": opts.port or "", "pncli_version": __version__, "git_revision": git_revision(),
                 "start_utc": started.isoformat(timespec="seconds"), "experiment_file": str(cfg_path)},
         "experiment": {"name": exp_cls.name, "parameters": dataclasses.asdict(efile.params),
@@ -159,8 +182,8 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
         meta["calibration"] = ctx.calibration
     attachments = {"experiment.toml": efile.text, "rig.toml": Path(rig_path).read_text(),
                    "controller.toml": Path(cp_path).read_text()}
-    if opts.calibration:
-        attachments["calibration.toml"] = Path(opts.calibration).read_text()
+    if cal_path is not None and exp.uses_calibration:
+        attachments["calibration.toml"] = Path(cal_path).read_text()
     rec_path = run_dir / "record.mcap"
     rec = Recorder(rec_path, meta, attachments, centre_height_m=geometry.centre_height_m)
     controller = PositionController(cp, geometry)
@@ -229,7 +252,15 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
         "wall_control_s": round(ctx.session.wall_control_s, 3) if ctx.session else None,
         "simulated_s": round(ctx.session.t_s, 3) if ctx.session else 0.0,
         "all_checks_passed": bool(checks) and all(c.passed for c in checks),
+        "rig_preset": choice.label,
     }
+    if exp.uses_calibration:
+        summary["calibration_origin"] = cal_origin
+        if cal_origin == "model":
+            summary.setdefault("warnings", []).append(
+                "no identified calibration: the link impedance is Eq. 17 fitted to Eq. 4 of the controller, "
+                "which is right only if the rig is the controller's nominal model; run `pncli identify --save "
+                "cal.toml` and pass --calibration cal.toml")
     if hasattr(backend, "timing"):
         try:
             summary["timing"] = backend.timing()

@@ -169,6 +169,22 @@ class StewartGeometry:
         Fg = np.array([0.0, 0.0, -mass_kg * g_m_per_s2])
         return np.linalg.solve(Jt.T, -np.concatenate([Fg, np.cross(c, Fg)]))
 
+    @staticmethod
+    def platform_mass_matrix(mass_kg: float, com_above_centre_m: float, inertia_kg_m2) -> np.ndarray:
+        """6x6 mass matrix of the platform about the compliance centre, home pose (x, y, z, roll, pitch, yaw).
+
+        ``[[m I, -m [c]x], [m [c]x, I_c - m [c]x [c]x]]`` with the centre of mass ``c`` above the
+        centre and ``I_c`` the inertia about the centre of mass (small rotations: rates = angles').
+        """
+        c = np.array([0.0, 0.0, com_above_centre_m])
+        cx = np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
+        M = np.zeros((6, 6))
+        M[:3, :3] = mass_kg * np.eye(3)
+        M[:3, 3:] = -mass_kg * cx
+        M[3:, :3] = mass_kg * cx
+        M[3:, 3:] = np.diag(np.asarray(inertia_kg_m2, float)) - mass_kg * cx @ cx
+        return M
+
     def jtj(self, h=None) -> np.ndarray:
         J = self.jacobian(np.zeros(6) if h is None else h)
         return J.T @ J

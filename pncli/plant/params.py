@@ -1,7 +1,7 @@
 """The rig's parameters: typed sections, loaded from one documented TOML file.
 
-The default file is ``pncli/data/rig.toml``; every value there carries its source or
-the reason it was chosen.  A rig owner replaces it with their own file
+The default is the ``paper`` preset, ``pncli/data/rigs/paper.toml`` (presets:
+:mod:`pncli.config.presets`); every value there carries its source or the reason it was chosen.  A rig owner replaces it with their own file
 (``--rig PATH``); the same checks apply (see :mod:`pncli.config.schema`).
 All quantities are SI; angles in files are in degrees where the key says ``_deg``.
 """
@@ -11,9 +11,9 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
+from pncli.config.presets import DEFAULT_PRESET, preset_paths, resolve_rig
 from pncli.config.schema import build, load_toml, param, section_sources
 from pncli.errors import ConfigError
 
@@ -182,10 +182,11 @@ class RigParams:
 
 
 def default_rig_path() -> Path:
-    return Path(str(resources.files("pncli") / "data" / "rig.toml"))
+    """The default preset's rig file (:mod:`pncli.config.presets`)."""
+    return preset_paths(DEFAULT_PRESET).rig
 
 
 def load_rig(path: str | Path | None = None) -> RigParams:
-    """Load and check a rig parameter file (default: the packaged ``rig.toml``)."""
-    p = Path(path) if path is not None else default_rig_path()
+    """Load and check a rig: a preset name (``paper``, ``light``), a file path, or the default preset."""
+    p = resolve_rig(path).rig
     return build(RigParams, load_toml(p), str(p))

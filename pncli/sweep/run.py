@@ -24,7 +24,7 @@ __all__ = ["SweepResult", "run_sweep", "run_point"]
 
 
 def run_point(experiment: str, overrides: dict, out: str, seed: int, config: str | None,
-              calibration: str | None = None) -> dict:
+              calibration: str | None = None, rig: str | None = None) -> dict:
     """Worker task: one experiment run (in a worker process); never raises."""
     from pncli.experiments.registry import get_experiment
     from pncli.experiments.runner import RunOptions, run_experiment
@@ -32,7 +32,7 @@ def run_point(experiment: str, overrides: dict, out: str, seed: int, config: str
     try:
         s = run_experiment(get_experiment(experiment),
                            RunOptions(experiment, config=config, overrides=overrides, out=Path(out), seed=seed,
-                                      calibration=calibration, progress=False))
+                                      calibration=calibration, rig=rig, progress=False))
     except BaseException as exc:  # noqa: BLE001 - a point's failure is data
         s = {"experiment": experiment, "status": "failed", "reason": f"{type(exc).__name__}: {exc}",
              "metrics": {}, "checks": [], "log": out}
@@ -74,7 +74,8 @@ def _connect(scheduler: str | None, workers: int | None):
 
 
 def run_sweep(experiment: str, grid: Grid, out: Path, scheduler: str | None = None, workers: int | None = None,
-              seed: int = 0, config: str | None = None, progress=None, calibration: str | None = None) -> SweepResult:
+              seed: int = 0, config: str | None = None, progress=None, calibration: str | None = None,
+              rig: str | None = None) -> SweepResult:
     """Run ``grid`` of ``experiment`` into ``out``; return the gathered table."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -98,7 +99,7 @@ def run_sweep(experiment: str, grid: Grid, out: Path, scheduler: str | None = No
         try:
             from dask.distributed import as_completed
             futs = {client.submit(run_point, experiment, pt, str(out / Grid.point_id(pt)), seed, config,
-                                  str(calibration) if calibration else None, pure=False, key=f"pncli-{experiment}-{Grid.point_id(pt)}-{time.time_ns()}"): pt
+                                  str(calibration) if calibration else None, rig, pure=False, key=f"pncli-{experiment}-{Grid.point_id(pt)}-{time.time_ns()}"): pt
                     for pt in todo}
             for fut in as_completed(futs):
                 pt = futs[fut]

@@ -37,8 +37,8 @@ def _err(line: str) -> None:
 @click.option("--mode", type=click.Choice(["realtime", "lockstep"]), default="realtime", show_default=True,
               help="realtime: 10 ms ticks on absolute deadlines; lockstep: one tick per command (tests).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Plant seed (sensor offsets and noise).")
-@click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default=None,
-              help="Rig parameter file (default: the packaged rig.toml).")
+@click.option("--rig", "rig_path", default=None, metavar="paper|light|PATH",
+              help="Rig: a preset (paper, the default; light) or a rig file PATH.")
 @click.option("--initial", type=click.Choice(["vented", "home"]), default="vented", show_default=True,
               help="Initial plant state.")
 @click.option("--faults", "faults_path", type=click.Path(dir_okay=False), default=None,
