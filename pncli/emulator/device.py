@@ -61,7 +61,7 @@ class DeviceCalibration:
 
     @classmethod
     def from_rig(cls, rig: RigParams) -> "DeviceCalibration":
-        """ADC steps equal to the rig's sensor resolutions (``[sensors]`` of rig.toml)."""
+        """ADC steps equal to the rig's sensor resolutions (``[sensors]`` of the rig file)."""
         s = rig.sensors
         return cls(pot_lsb_m=s.pot_resolution_m, pressure_lsb_Pa=s.pressure_resolution_Pa,
                    force_lsb_N=s.force_resolution_N)

@@ -64,8 +64,9 @@ def sweep_rows(sweeps) -> list[str]:
         if sw["plan"].startswith("sweep-contact"):
             rows.append(f"| \"any other contact point\" (K_d = 5 N/mm): worst α / β error over {len(t)} points "
                         f"({len(ok)} completed) | \"almost the same\" | {ok['alpha_err_deg'].max():.2f}° / "
-                        f"{ok['beta_err_deg'].max():.2f}°; force error ≤ {ok['force_rms_err_pct'].max():.1f} % | — | "
-                        "reported (sweep) |")
+                        f"{ok['beta_err_deg'].max():.2f}°; force error ≤ {ok['force_rms_err_pct'].max():.1f} %; "
+                        f"loading stiffness error ≤ {ok['stiffness_err_pct'].max():.0f} % (worst at β = "
+                        f"{ok.loc[ok['stiffness_err_pct'].idxmax(), 'beta_deg']:g}°) | — | reported (sweep) |")
         elif sw["plan"].startswith("sweep-kd"):
             for _, r in ok.iterrows():
                 rows.append(f"| K_d = {r['kd_N_per_mm']:g} N/mm: force error / loading stiffness / hold stiffness | "
@@ -107,7 +108,8 @@ def report_rows(summaries: list[dict]) -> list[str]:
         if s["experiment"] == "compliance-frequency" and m:
             rows.append(f"| Fig. 7: x, y, z curves of R coincide (Eq. 13) | \"equivalent except the static gain\" | "
                         f"model spread {m['model_xyz_spread_db']:.2f} dB; measured vs model ≤ "
-                        f"{max(v['max_abs_err_db'] for k, v in m.items() if isinstance(v, dict)):.1f} dB | — | "
+                        f"{max(v.get('max_abs_err_db_in_band', v['max_abs_err_db']) for k, v in m.items() if isinstance(v, dict)):.1f} dB "
+                        "(to the checked frequency) | — | "
                         f"{'pass' if all(c['passed'] for c in s['checks']) else 'FAIL'} |")
         if s["experiment"] == "step-response":
             for ax, m in s["metrics"].items():
@@ -118,7 +120,29 @@ def report_rows(summaries: list[dict]) -> list[str]:
                             f"largest cross-coupling | \"almost the same as the model\" | {m['rms_dev_pct']:.2f} / "
                             f"{m['steady_state_err_pct']:.2f} / {m['max_cross_coupling_pct']:.2f} % of step | — | "
                             f"{'pass' if ok else 'FAIL'} (< 5 / 2 / 5 %) |")
+    rows += kd_question_rows(summaries)
     return rows
+
+
+def kd_question_rows(summaries: list[dict]) -> list[str]:
+    """The paper's open question (§4.3): does K_d = 2 N/mm display worse than 5, through the force estimate?
+
+    Read off the two compliance-display runs: the force estimate's error and the loading stiffness's
+    error at each K_d.  Reported, not checked (docs/compliance.md: what the simulation shows and why).
+    """
+    by_kd = {s["metrics"]["kd"]: s["metrics"] for s in summaries
+             if s["experiment"] == "compliance-display" and s.get("metrics")}
+    if 2.0 not in by_kd or 5.0 not in by_kd:
+        return []
+    a, b = by_kd[2.0], by_kd[5.0]
+    worse_f = a["force_rms_err_pct"] > 1.2 * b["force_rms_err_pct"]
+    worse_k = a["stiffness_err_pct"] > 1.2 * b["stiffness_err_pct"]
+    verdict = ("worse through the force estimate" if worse_f else "not worse through the force estimate") + \
+        ("; the displayed stiffness is worse" if worse_k else "; the displayed stiffness is not worse")
+    return [f"| The paper's open question: K_d = 2 \"gets worse\" than 5, through the force estimate? | "
+            f"\"gets worse\" (§4.3) | force error {a['force_rms_err_pct']:.1f} % at 2 vs {b['force_rms_err_pct']:.1f} % "
+            f"at 5; loading stiffness error {a['stiffness_err_pct']:.0f} % vs {b['stiffness_err_pct']:.0f} % | "
+            f"{verdict} | reported (docs/compliance.md) |"]
 
 
 def run_all(kw: dict, as_json: bool) -> dict:

@@ -49,7 +49,7 @@ class SimulatedRig:
     Parameters
     ----------
     rig : RigParams
-        Parameters (see ``pncli/data/rig.toml``).
+        Parameters (see ``pncli/data/rigs/paper.toml``).
     seed : int
         Seed of the sensor offsets and noise.
     initial : {"vented", "home"}
