@@ -1,8 +1,10 @@
 """The ``pncli`` command line.
 
 Every bad input ends with one line ``error: ...`` on stderr and exit code 2, never a
-traceback.  ``pncli run EXPERIMENT`` follows the run contract of
-:mod:`pncli.experiments.runner`.
+traceback, and leaves nothing behind (the checks are in :mod:`pncli.validate`).
+``pncli run EXPERIMENT`` follows the run contract of :mod:`pncli.experiments.runner`.
+Exit codes: 0 every check passed, 1 a check failed, 2 bad input or an unreachable
+device, 3 stopped for safety or by a fault, 130 interrupted.
 """
 
 from __future__ import annotations
@@ -13,8 +15,8 @@ from pathlib import Path
 import click
 
 from pncli import __version__
-from pncli.cli_common import (Progress, common_run_options, emit_json, execute_run, progress_factory,
-                              report_run)
+from pncli.cli_common import (SEED, Progress, common_run_options, emit_json, execute_run, exit_code_of,
+                              progress_factory, report_run, sweep_exit_code)
 from pncli.errors import PncliError
 
 __all__ = ["main", "cli"]
@@ -41,6 +43,15 @@ def cli():
       pncli run step-response   Fig. 8, positioning step responses
       pncli run all             every experiment, report.md
       pncli logs                list the runs
+
+    \b
+    Exit codes (every command; for `run all` and `sweep` the worst run):
+      0    completed, every check passed
+      1    completed, a check failed
+      2    bad input or a device that cannot be reached (nothing created)
+      3    stopped for safety or by a fault (stroke, divergence, link
+           lost, disk full); the record is finalised as far as possible
+      130  interrupted (Ctrl-C)
     """
 
 
@@ -167,8 +178,13 @@ def run_all(as_json, **kw):
         n = sum(c["passed"] for c in combined["checks"])
         click.echo(f"run all: {n}/{len(combined['checks'])} checks passed in {combined['wall_s']:.0f} s; "
                    f"report: {combined['report']}")
-    if not all(c["passed"] for c in combined["checks"]):
-        sys.exit(1)
+    code = combined["exit_code"]
+    if code in (3, 130):
+        bad = [s["label"] for s in combined["experiments"] if exit_code_of(s) in (3, 130)]
+        click.echo(f"error: run all: {', '.join(bad) or 'a sweep point'} did not complete; "
+                   f"see {combined['report']}", err=True)
+    if code:
+        sys.exit(code)
 
 
 # -- sweep -----------------------------------------------------------------------------
@@ -179,10 +195,11 @@ def run_all(as_json, **kw):
                    "(stop included). Repeat for a map.")
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
               help="An existing Dask scheduler (default: a local cluster, one worker per core).")
-@click.option("--workers", type=int, default=None, help="Workers of the local cluster (default: cores).")
+@click.option("--workers", type=click.IntRange(1, 256), default=None,
+              help="Workers of the local cluster (default: cores).")
 @click.option("--out", type=click.Path(), default=None, help="Sweep folder (default: logs/<time>-sweep-<experiment>); "
               "an interrupted sweep started again with the same --out skips the points already done.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--config", type=click.Path(), default=None, help="Experiment file.")
 @click.option("--calibration", type=click.Path(), default=None, help="Calibration from `pncli identify --save`.")
 @click.option("--json", "as_json", is_flag=True, help="Print the table as JSON records.")
@@ -197,10 +214,11 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
     Results: sweep.parquet (one row per point: parameters, metrics, checks, record) and
     sweep.png (a line per metric for one parameter, a map for two).
     """
-    import datetime as _dt
     from pncli.experiments.registry import get_experiment
     from pncli.sweep import Grid, parse_grid_arg, resolve_name, run_sweep
     from pncli.sweep.grid import load_plan
+    from pncli.sweep.run import check_sweep_out, validate_points
+    from pncli.validate import check_scheduler_url
     if experiment.endswith(".toml"):
         experiment, plan_grids = load_plan(experiment)
         grids = tuple(plan_grids) + tuple(grids)
@@ -212,12 +230,15 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
         name, values = parse_grid_arg(g)
         axes[resolve_name(name, cls.Params)] = values
     grid = Grid(axes)
-    if out is None:
-        out = Path("logs") / f"{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}-sweep-{experiment}"
+    if scheduler is not None:
+        check_scheduler_url(scheduler)
+    if out is not None:
+        out = check_sweep_out(out, experiment)
+    validate_points(experiment, grid, seed=seed, config=config, calibration=calibration)  # before any cluster
     n = len(grid.points())
     bar = None if as_json else _Progress(n, f"{'sweep ' + experiment:>18s}")
     try:
-        res = run_sweep(experiment, grid, Path(out), scheduler=scheduler, workers=workers, seed=seed,
+        res = run_sweep(experiment, grid, out, scheduler=scheduler, workers=workers, seed=seed,
                         config=config, progress=bar.update if bar else None, calibration=calibration)
     finally:
         if bar:
@@ -230,8 +251,13 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
         click.echo(f"table: {res.parquet}")
         if res.figure:
             click.echo(f"figure: {res.figure}")
-    if (res.table["status"] != "completed").all():
-        sys.exit(2)
+    code = sweep_exit_code(res.table)
+    if code in (3, 130):
+        bad = res.table[res.table["status"] != "completed"]
+        click.echo(f"error: sweep: {len(bad)} of {len(res.table)} points did not complete "
+                   f"(first: {bad['status'].iloc[0]}: {bad['reason'].iloc[0]}); table {res.parquet}", err=True)
+    if code:
+        sys.exit(code)
 
 
 # -- plot, compare ---------------------------------------------------------------------
@@ -247,10 +273,17 @@ def _experiment_of_record(log):
     rd = open_record(path)
     if rd.truncated:
         click.echo(f"warning: {rd.warning}", err=True)
+    if rd.message_count("/sensors") == 0:
+        s = rd.summary or {}
+        raise PncliError(f"{path}: the record holds no samples (status {rd.status}"
+                         + (f": {s.get('reason')}" if s.get("reason") else "") + "); nothing to draw")
     cls = get_experiment(rd.metadata.get("run", {}).get("experiment"))
     text = rd.attachments.get("experiment.toml", b"").decode()
     raw = tomllib.loads(text) if text else {}
-    params = build(cls.Params, rd.metadata.get("experiment", {}).get("parameters", {}), str(path), "parameters.")
+    try:
+        params = build(cls.Params, rd.metadata.get("experiment", {}).get("parameters", {}), str(path), "parameters.")
+    except TypeError as exc:  # a record of another pncli version
+        raise PncliError(f"{path}: cannot rebuild the experiment's parameters ({exc})") from None
     ef = ExperimentFile(path=path, raw=raw, params=params, reference=raw.get("reference", {}),
                         checks=raw.get("checks", {}), text=text)
     return path, rd, cls(ef)
@@ -265,11 +298,31 @@ def plot(log, out):
     LOG is a record.mcap or its run folder.  A hardware run and a simulated run give
     the same figures; the figures a run writes are made by this same code.
     """
+    from pncli.validate import check_figure_dir, make_dir
+    if out is not None:
+        check_figure_dir(out)
     path, rd, exp = _experiment_of_record(log)
-    out_dir = Path(out) if out else path.parent
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for f in exp.figures(rd, out_dir):
+    out_dir = Path(out) if out else check_figure_dir(path.parent, "record folder")
+    make_dir(out_dir)
+    for f in _figures(exp, rd, out_dir, log):
         click.echo(f"figure: {f}")
+
+
+def _figures(exp, rd, out_dir, log, **kw):
+    """The experiment's figures of a record; a damaged or partial record is one error line."""
+    try:
+        return exp.figures(rd, out_dir, **kw)
+    except PncliError:
+        raise
+    except TypeError:
+        if kw:
+            raise PncliError(f"{exp.name} has no overlay figures yet") from None
+        raise
+    except OSError as exc:
+        raise PncliError(f"cannot write the figures in {out_dir}: {exc.strerror or exc}") from None
+    except (IndexError, KeyError, ValueError) as exc:
+        raise PncliError(f"{log}: cannot draw the figures from this record ({type(exc).__name__}: {exc}); "
+                         "it may stop before the experiment's first phase ended") from None
 
 
 @cli.command()
@@ -278,42 +331,38 @@ def plot(log, out):
 @click.option("--out", type=click.Path(), default=".", show_default=True, help="Folder for the overlay figures.")
 def compare(log_a, log_b, out):
     """Overlay two runs of the same experiment (say sim against rig), from their records."""
+    from pncli.validate import check_figure_dir, make_dir
+    check_figure_dir(out)
     pa, ra, ea = _experiment_of_record(log_a)
     pb, rb, eb = _experiment_of_record(log_b)
     if ea.name != eb.name:
         raise PncliError(f"cannot compare a {ea.name} run with a {eb.name} run")
     label_b = f"{rb.metadata.get('run', {}).get('backend', 'B')}, {pb.parent.name}"
-    Path(out).mkdir(parents=True, exist_ok=True)
-    try:
-        figs = ea.figures(ra, Path(out), others=[(label_b, rb)])
-    except TypeError:
-        raise PncliError(f"{ea.name} has no overlay figures yet") from None
+    make_dir(out)
+    figs = _figures(ea, ra, Path(out), log_a, others=[(label_b, rb)])
     for f in figs:
         click.echo(f"figure: {f}")
 
 
-def _register_optional():
-    try:
-        from pncli.recorder.cli import COMMANDS
-        for c in COMMANDS:
-            cli.add_command(c)
-    except ImportError:  # pragma: no cover
-        pass
-    try:
-        from pncli.estimation.cli import identify, run_force_estimation
-        cli.add_command(identify)
-        run.add_command(run_force_estimation)
-    except ImportError:  # pragma: no cover
-        pass
-    try:
-        from pncli.backends.serial.cli import COMMANDS as SCOMMANDS
-        for c in SCOMMANDS:
-            cli.add_command(c)
-    except ImportError:
-        pass
+def _register_commands():
+    """The commands the sub-packages contribute.  An ImportError here is a broken install
+    and propagates: a sub-command never silently disappears."""
+    from pncli.backends.serial.cli import COMMANDS as SCOMMANDS
+    from pncli.estimation.cli import identify, run_force_estimation
+    from pncli.recorder.cli import COMMANDS
+    for c in COMMANDS:
+        cli.add_command(c)
+    cli.add_command(identify)
+    run.add_command(run_force_estimation)
+    for c in SCOMMANDS:
+        cli.add_command(c)
 
 
-_register_optional()
+_register_commands()
+
+
+def _one_line(e) -> str:
+    return " ".join(str(e).split("\n")).strip()
 
 
 def main(argv=None) -> None:
@@ -330,8 +379,13 @@ def main(argv=None) -> None:
         click.echo(f"error: {e.format_message()}", err=True)
         sys.exit(2)
     except PncliError as e:
-        click.echo(f"error: {e}", err=True)
+        click.echo(f"error: {_one_line(e)}", err=True)
         sys.exit(e.exit_code)
+    except OSError as e:  # the environment (a full or read-only disk) outside a run's own handling
+        import errno
+        where = f" ({e.filename})" if getattr(e, "filename", None) else ""
+        click.echo(f"error: {e.strerror or e}{where}", err=True)
+        sys.exit(3 if e.errno in (errno.ENOSPC, errno.EDQUOT) else 2)
     except KeyboardInterrupt:
         click.echo("error: interrupted", err=True)
         sys.exit(130)

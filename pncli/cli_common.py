@@ -11,7 +11,11 @@ import sys
 
 import click
 
-__all__ = ["common_run_options", "Progress", "progress_factory", "execute_run", "report_run", "emit_json"]
+__all__ = ["common_run_options", "Progress", "progress_factory", "execute_run", "report_run", "emit_json",
+           "SEED", "exit_code_of", "worst_exit_code", "sweep_exit_code"]
+
+#: ``--seed``: what numpy's generators accept (a negative seed is refused by click, exit 2).
+SEED = click.IntRange(0, 2 ** 32 - 1)
 
 
 def emit_json(obj) -> None:
@@ -24,8 +28,10 @@ def common_run_options(f):
         click.option("--backend", default="sim", show_default=True, metavar="sim|serial",
                      help="Where to run: the simulated rig or a rig on a serial port."),
         click.option("--port", default=None, help="Serial device path or socket://host:port (serial backend)."),
-        click.option("--seed", type=int, default=0, show_default=True, help="Seed of the simulator's sensor noise."),
-        click.option("--out", type=click.Path(), default=None, help="Run folder (default: logs/<time>-<experiment>)."),
+        click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the simulator's sensor noise."),
+        click.option("--out", type=click.Path(), default=None,
+                     help="Run folder (default: logs/<time>-<experiment>); refused if it holds a run."),
+        click.option("--force", is_flag=True, help="Replace the finished run held in --out."),
         click.option("--config", type=click.Path(), default=None,
                      help="Experiment file (default: experiments/<experiment>.toml)."),
         click.option("--rig", type=click.Path(), default=None, help="Rig parameter file."),
@@ -68,12 +74,41 @@ def execute_run(name, as_json, overrides=None, **kw) -> dict:
                       backend=kw.get("backend", "sim"), port=kw.get("port"), seed=kw.get("seed", 0),
                       out=kw.get("out"), rig=kw.get("rig"), controller=kw.get("controller"),
                       calibration=kw.get("calibration"), sensor_calibration=kw.get("sensor_calibration"),
-                      progress=not as_json)
+                      progress=not as_json, force=bool(kw.get("force", False)))
     return run_experiment(cls, opts, progress_factory(f"{name:>18s}"))
 
 
+def exit_code_of(summary: dict) -> int:
+    """The exit code a run's summary means: 0 completed with every check passed; 1 completed
+    and a check failed; 3 stopped for safety or by a fault; 130 interrupted."""
+    status = summary.get("status")
+    if status == "completed":
+        return 0 if all(c.get("passed") for c in summary.get("checks", [])) else 1
+    if status == "interrupted":
+        return 130
+    return 3
+
+
+def worst_exit_code(codes) -> int:
+    """The exit code of several runs (a sweep, ``run all``): interrupted > fault > failed check."""
+    codes = set(codes)
+    for c in (130, 3, 2, 1):
+        if c in codes:
+            return c
+    return 0
+
+
+def sweep_exit_code(table) -> int:
+    """A sweep's exit code: its worst point (see `pncli --help`)."""
+    codes = []
+    for _, r in table.iterrows():
+        s = {"status": r["status"], "checks": [{"passed": r["checks_passed"] == r["checks_total"]}]}
+        codes.append(3 if r["status"] == "failed" else exit_code_of(s))
+    return worst_exit_code(codes)
+
+
 def report_run(summary: dict, as_json: bool) -> None:
-    """Print a run's summary (table or JSON); exit non-zero if the run did not complete."""
+    """Print a run's summary (table or JSON); exit with :func:`exit_code_of` the summary."""
     if as_json:
         emit_json(summary)
     else:
@@ -83,9 +118,14 @@ def report_run(summary: dict, as_json: bool) -> None:
                    + (f" ({summary['reason']})" if summary.get("reason") else "")
                    + f"; checks {n_ok}/{len(checks)} passed; wall {summary.get('wall_s', 0):.1f} s")
         for c in checks:
-            click.echo(f"  [{'ok' if c['passed'] else 'FAIL'}] {c['name']} = {c['value']:.4g} (limit {c['op']} {c['limit']:g})")
+            value = "nan" if c["value"] is None else f"{c['value']:.4g}"
+            click.echo(f"  [{'ok' if c['passed'] else 'FAIL'}] {c['name']} = {value} (limit {c['op']} {c['limit']:g})")
         click.echo(f"record: {summary.get('record', '')}")
         for f in summary.get("figures", []):
             click.echo(f"figure: {f}")
-    if summary.get("status") != "completed":
-        sys.exit(2 if summary.get("status") == "aborted" else 130)
+    code = exit_code_of(summary)
+    if code in (3, 130):
+        click.echo(f"error: {summary.get('experiment')} {summary.get('status')}: {summary.get('reason', '')}; "
+                   f"record {summary.get('record', '')}", err=True)
+    if code:
+        sys.exit(code)

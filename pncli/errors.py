@@ -1,12 +1,26 @@
-"""Errors that the CLI turns into a one-line message and exit code 2."""
+"""Errors that the CLI turns into a one-line ``error: ...`` message and an exit code.
 
-__all__ = ["PncliError", "ConfigError", "KinematicsError", "RunAborted"]
+Exit codes (README, ``pncli --help``): 0 every check passed; 1 the run completed and a
+check failed; 2 bad input or a device that cannot be reached (:class:`PncliError`);
+3 stopped for safety or by a fault with a finalised record (:class:`RunAborted`,
+:class:`RunFault`); 130 interrupted.
+"""
+
+__all__ = ["PncliError", "ConfigError", "KinematicsError", "RunAborted", "SimulationDiverged",
+           "RecordWriteFailed", "RunFault", "EXIT_OK", "EXIT_CHECK_FAILED", "EXIT_BAD_INPUT",
+           "EXIT_FAULT", "EXIT_INTERRUPTED"]
+
+EXIT_OK = 0
+EXIT_CHECK_FAILED = 1
+EXIT_BAD_INPUT = 2
+EXIT_FAULT = 3
+EXIT_INTERRUPTED = 130
 
 
 class PncliError(Exception):
     """An error caused by the user's input or the environment (exit code 2, no traceback)."""
 
-    exit_code = 2
+    exit_code = EXIT_BAD_INPUT
 
 
 class ConfigError(PncliError):
@@ -19,3 +33,19 @@ class KinematicsError(PncliError):
 
 class RunAborted(PncliError):
     """A run was stopped for safety (stroke or force limit, link lost); the record is finalised."""
+
+    exit_code = EXIT_FAULT
+
+
+class SimulationDiverged(RunAborted):
+    """The simulator's state became NaN or infinite: the run stops for safety."""
+
+
+class RecordWriteFailed(RunAborted):
+    """A write to the run's record failed (a full disk): the run stops at once."""
+
+
+class RunFault(PncliError):
+    """A run stopped by a fault the summary could not fully report (a full disk): exit 3."""
+
+    exit_code = EXIT_FAULT

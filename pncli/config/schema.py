@@ -7,7 +7,10 @@ key and the file:
 
 - an unknown key, a missing value, a value of the wrong type,
 - NaN or infinity, a zero or negative physical quantity (``positive=True``),
-- a value outside ``[min, max]``.
+- a value outside ``[min, max]``,
+- a value beyond the physically meaningful magnitude of its unit (:data:`UNIT_MAX`) when
+  the field declares no ``max`` of its own: a 1e300 m bore or a 1e9 s hold is refused
+  here instead of overflowing or running until killed.
 
 A value may be written plainly (``bore_m = 0.010``) or with its provenance
 (``bore_m = { value = 0.010, source = "paper §2" }``); the sources are kept for the
@@ -25,7 +28,25 @@ from typing import Any
 
 from pncli.errors import ConfigError
 
-__all__ = ["Param", "param", "build", "load_toml", "section_sources"]
+__all__ = ["Param", "param", "build", "load_toml", "section_sources", "UNIT_MAX", "DEFAULT_MAX", "magnitude_bound"]
+
+#: Largest magnitude a parameter of each unit may have (a bench-top pneumatic rig: metres
+#: of size, minutes of phase, MPa of supply, kN of force).  A field's own ``max`` wins.
+UNIT_MAX = {
+    "s": 600.0, "Hz": 1e4, "m": 1.0, "m^2": 1.0, "m^3": 1.0, "m/s": 100.0, "m/s^2": 1e3,
+    "N": 1e4, "N/m": 1e8, "N/mm": 1e5, "N s/m": 1e6, "N/m^3": 1e14, "N/Pa": 1.0,
+    "Pa": 1e7, "1/Pa": 1.0, "m^3/(s Pa)": 1.0, "kg": 100.0, "kg m^2": 10.0, "K": 1000.0,
+    "W/(m^2 K)": 1e5, "rad/s": 1e4, "rad": 10.0, "deg": 360.0, "%": 1000.0, "dB": 200.0, "1": 1e6,
+}
+#: The bound of a number without a unit (counts, mixed-unit lists checked elsewhere).
+DEFAULT_MAX = 1e9
+
+
+def magnitude_bound(meta: "Param") -> float:
+    """The largest ``|value|`` a parameter with ``meta`` accepts."""
+    if meta.max is not None:
+        return max(abs(meta.max), abs(meta.min) if meta.min is not None else 0.0)
+    return UNIT_MAX.get(meta.unit, DEFAULT_MAX)
 
 _SOURCES_ATTR = "_sources"
 
@@ -80,6 +101,10 @@ def _check_number(x, name, where, meta: Param):
         raise ConfigError(f"{where}: '{name}' = {x:g} is below the allowed minimum {meta.min:g} {meta.unit}".rstrip())
     if meta.max is not None and x > meta.max:
         raise ConfigError(f"{where}: '{name}' = {x:g} is above the allowed maximum {meta.max:g} {meta.unit}".rstrip())
+    bound = magnitude_bound(meta)
+    if abs(x) > bound:
+        raise ConfigError(f"{where}: '{name}' = {x:g} {meta.unit} is beyond the physically meaningful "
+                          f"magnitude {bound:g} {meta.unit}".replace("  ", " ").rstrip())
     return x
 
 

@@ -17,6 +17,7 @@ The experiment file has three tables: ``[parameters]`` (the ``Params``), ``[refe
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,7 +26,7 @@ import numpy as np
 from pncli.config.schema import build, load_toml
 from pncli.errors import ConfigError
 
-__all__ = ["Experiment", "ExperimentFile", "Check", "load_experiment_file", "experiments_dir"]
+__all__ = ["Experiment", "ExperimentFile", "Check", "NoChecks", "load_experiment_file", "experiments_dir"]
 
 
 def experiments_dir() -> Path:
@@ -70,8 +71,15 @@ class ExperimentFile:
     text: str = ""
 
 
-def load_experiment_file(path: Path, params_cls, overrides: dict | None = None) -> ExperimentFile:
-    """Load ``path``; ``overrides`` (dotted names under ``parameters``) replace file values."""
+def load_experiment_file(path: Path, params_cls, overrides: dict | None = None,
+                         checks_cls=None) -> ExperimentFile:
+    """Load ``path``; ``overrides`` (dotted names under ``parameters``) replace file values.
+
+    ``checks_cls`` (the experiment's ``Checks`` dataclass) types the ``[checks]`` table
+    like ``[parameters]``: an unknown key (a typo) or a missing threshold is an error, and
+    the threshold's one value is the file's.  ``ExperimentFile.checks`` is then the
+    complete, checked table as a dict.
+    """
     raw = load_toml(path)
     where = str(path)
     unknown = set(raw) - {"parameters", "reference", "checks", "experiment"}
@@ -82,11 +90,21 @@ def load_experiment_file(path: Path, params_cls, overrides: dict | None = None) 
         table[k] = v
     params = build(params_cls, table, where, prefix="parameters.")
     checks = raw.get("checks", {})
-    for k, v in checks.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-            raise ConfigError(f"{where}: 'checks.{k}' must be a finite number")
+    if checks_cls is not None:
+        checks = dataclasses.asdict(build(checks_cls, checks, where, prefix="checks."))
+    else:
+        if not isinstance(checks, dict):
+            raise ConfigError(f"{where}: 'checks' must be a table")
+        for k, v in checks.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise ConfigError(f"{where}: 'checks.{k}' must be a finite number")
     return ExperimentFile(path=Path(path), raw=raw, params=params, reference=raw.get("reference", {}),
-                          checks=checks, text=Path(path).read_text())
+                          checks=checks, text=Path(path).read_text(encoding="utf-8"))
+
+
+@dataclass(frozen=True)
+class NoChecks:
+    """An experiment without checks: its ``[checks]`` table must be empty."""
 
 
 class Experiment:
@@ -95,6 +113,10 @@ class Experiment:
     name: str = ""
     title: str = ""
     Params: type = object
+    #: The ``[checks]`` thresholds (a dataclass of :func:`~pncli.config.schema.param`).
+    Checks: type = NoChecks
+    #: False for an experiment that needs the simulator (refused with --backend serial).
+    serial_ok: bool = True
 
     def __init__(self, file: ExperimentFile):
         self.file = file

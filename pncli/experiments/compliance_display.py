@@ -70,12 +70,25 @@ def push_profile(p, t0: float):
     return f
 
 
+@dataclass(frozen=True)
+class ComplianceDisplayChecks:
+    """``[checks]`` of compliance-display."""
+
+    alpha_err_deg: float = param(unit="deg", positive=True, max=180.0)
+    beta_err_deg: float = param(unit="deg", positive=True, max=90.0)
+    force_rms_err_pct: float = param(unit="%", positive=True, max=100.0)
+    stiffness_err_pct: float = param(unit="%", positive=True, max=100.0)
+    checked_from_kd_N_per_mm: float = param(unit="N/mm", min=0.0, max=100.0,
+                                            help="below this K_d the metrics are reported, not checked")
+
+
 class ComplianceDisplay(Experiment):
     name = "compliance-display"
     sweep_metrics = ("alpha_err_deg", "beta_err_deg", "force_rms_err_pct", "stiffness_err_pct",
                      "displayed_stiffness_N_per_mm", "hold_stiffness_N_per_mm")
     title = "Fig. 10: compliance display"
     Params = ComplianceParams
+    Checks = ComplianceDisplayChecks
 
     def validate(self, ctx) -> None:
         p = self.p
@@ -212,11 +225,11 @@ class ComplianceDisplay(Experiment):
                    "stiffness_rule": p.stiffness_rule}
         c = self.file.checks
         checks = []
-        if p.kd_N_per_mm >= c.get("checked_from_kd_N_per_mm", 0.0):
-            checks = [Check("alpha_err_deg", a_err, c.get("alpha_err_deg", 5.0)),
-                      Check("beta_err_deg", b_err, c.get("beta_err_deg", 5.0)),
-                      Check("force_rms_err_pct", f_err, c.get("force_rms_err_pct", 10.0)),
-                      Check("stiffness_err_pct", k_err, c.get("stiffness_err_pct", 15.0))]
+        if p.kd_N_per_mm >= c["checked_from_kd_N_per_mm"]:
+            checks = [Check("alpha_err_deg", a_err, c["alpha_err_deg"]),
+                      Check("beta_err_deg", b_err, c["beta_err_deg"]),
+                      Check("force_rms_err_pct", f_err, c["force_rms_err_pct"]),
+                      Check("stiffness_err_pct", k_err, c["stiffness_err_pct"])]
         return metrics, checks
 
     def figures(self, reader, out_dir: Path, others=()):

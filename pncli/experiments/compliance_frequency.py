@@ -43,10 +43,21 @@ class FreqParams(DisplayLawParams):
     axes: tuple[str, ...] = param(("x", "y", "z"))
 
 
+@dataclass(frozen=True)
+class ComplianceFrequencyChecks:
+    """``[checks]`` of compliance-frequency."""
+
+    model_xyz_spread_db: float = param(unit="dB", positive=True, max=60.0,
+                                       help="spread of the x, y, z model curves of |R| (Eq. 13)")
+
+
 class ComplianceFrequency(Experiment):
     name = "compliance-frequency"
     title = "Fig. 7: frequency characteristic of R"
     Params = FreqParams
+    Checks = ComplianceFrequencyChecks
+    serial_ok = False
+    serial_reason = "it pushes with the simulated finger (a person cannot push a multisine)"
 
     def validate(self, ctx) -> None:
         p = self.p
@@ -174,7 +185,7 @@ class ComplianceFrequency(Experiment):
                   for i, a in enumerate("xyz")]
         metrics["model_xyz_spread_db"] = float(max(spread))
         checks.append(Check("model_xyz_spread_db", metrics["model_xyz_spread_db"],
-                            self.file.checks.get("model_xyz_spread_db", 3.0)))
+                            self.file.checks["model_xyz_spread_db"]))
         return metrics, checks
 
     def figures(self, reader, out_dir: Path, others=()):

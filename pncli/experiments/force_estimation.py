@@ -75,10 +75,19 @@ class ForceEstimationParams:
     T1_s: float = param(0.005, unit="s", positive=True, help="Eq. 17 T_1 without a calibration")
 
 
+@dataclass(frozen=True)
+class ForceEstimationChecks:
+    """``[checks]`` of force-estimation."""
+
+    rms_err_pct_of_peak: float = param(unit="%", positive=True, max=100.0,
+                                       help="per segment: RMS(estimate - sensor), % of the peak force")
+
+
 class ForceEstimation(Experiment):
     name = "force-estimation"
     title = "Fig. 9(b): estimation of the force applied on a link"
     Params = ForceEstimationParams
+    Checks = ForceEstimationChecks
 
     # -- schedule ------------------------------------------------------------------------
     def _times(self) -> dict:
@@ -194,7 +203,7 @@ class ForceEstimation(Experiment):
                                                / np.max(np.abs(sensor)) * 100)
         metrics["lag_ms"] = 1e3 * cross_correlation_lag(sensor, estimate, float(np.median(np.diff(t_all))))
         lim = self.file.checks
-        checks = [Check(f"{n}.rms_err_pct_of_peak", s["rms_err_pct_of_peak"], lim.get("rms_err_pct_of_peak", 10.0))
+        checks = [Check(f"{n}.rms_err_pct_of_peak", s["rms_err_pct_of_peak"], lim["rms_err_pct_of_peak"])
                   for n, s in segs.items()]
         return metrics, checks
 

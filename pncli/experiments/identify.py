@@ -76,10 +76,23 @@ class IdentifyParams:
                                help="the calibration's Eq. 17 is fitted over fmin_hz..cal_fmax_hz")
 
 
+@dataclass(frozen=True)
+class IdentifyChecks:
+    """``[checks]`` of identify."""
+
+    fit_vs_model_pct: float = param(unit="%", positive=True, max=100.0,
+                                    help="identified K_i and T_2 against Eq. 17 fitted to Eq. 4")
+    model_vs_paper_pct: float = param(unit="%", positive=True, max=100.0,
+                                      help="Eq. 4's K_i and T_2 against the paper's Eq. 17")
+    coherence_min: float = param(unit="1", min=0.0, max=1.0,
+                                 help="lowest coherence over the band; also the bar `--save` needs")
+
+
 class Identify(Experiment):
     name = "identify"
     title = "Fig. 9(a): mechanical impedance of a link"
     Params = IdentifyParams
+    Checks = IdentifyChecks
 
     # -- schedule ----------------------------------------------------------------------
     @property
@@ -236,11 +249,11 @@ class Identify(Experiment):
         }
         lim = self.file.checks
         checks = [
-            Check("K_i_fit_vs_model_pct", m["K_i_fit_vs_model_pct"], lim.get("fit_vs_model_pct", 10.0)),
-            Check("T2_fit_vs_model_pct", m["T2_fit_vs_model_pct"], lim.get("fit_vs_model_pct", 10.0)),
-            Check("K_i_model_vs_paper_pct", m["K_i_model_vs_paper_pct"], lim.get("model_vs_paper_pct", 15.0)),
-            Check("T2_model_vs_paper_pct", m["T2_model_vs_paper_pct"], lim.get("model_vs_paper_pct", 15.0)),
-            Check("coherence_min", m["coherence_min"], lim.get("coherence_min", 0.9), ">"),
+            Check("K_i_fit_vs_model_pct", m["K_i_fit_vs_model_pct"], lim["fit_vs_model_pct"]),
+            Check("T2_fit_vs_model_pct", m["T2_fit_vs_model_pct"], lim["fit_vs_model_pct"]),
+            Check("K_i_model_vs_paper_pct", m["K_i_model_vs_paper_pct"], lim["model_vs_paper_pct"]),
+            Check("T2_model_vs_paper_pct", m["T2_model_vs_paper_pct"], lim["model_vs_paper_pct"]),
+            Check("coherence_min", m["coherence_min"], lim["coherence_min"], ">"),
         ]
         return m, checks
 

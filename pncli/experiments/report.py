@@ -128,17 +128,47 @@ def run_all(kw: dict, as_json: bool) -> dict:
     later run that estimates forces.  Writes ``report.md`` and ``summary.json``.
     """
     import time
-    from pncli.cli_common import execute_run
-    from pncli.estimation.cli import save_from_summary
     from pncli.experiments.base import experiments_dir
-    from pncli.experiments.registry import RUN_ALL_SWEEPS
-    from pncli.sweep import Grid, parse_grid_arg, resolve_name, run_sweep
+    from pncli.experiments.registry import RUN_ALL_SWEEPS, get_experiment
+    from pncli.sweep import Grid, parse_grid_arg, resolve_name
     from pncli.sweep.grid import load_plan
-    from pncli.experiments.registry import get_experiment
+    from pncli.experiments.runner import RunOptions, prepare_run
+    from pncli.sweep.run import validate_points
+    from pncli.validate import check_output_dir, claim_new_dir, claim_run_dir
     t0 = time.perf_counter()
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    root = Path(kw["out"]) if kw.get("out") else Path("logs") / f"{stamp}-all"
-    root.mkdir(parents=True, exist_ok=True)
+    # every input first: nothing is created on bad input
+    if kw.get("out"):
+        check_output_dir(kw["out"], "--out", force=bool(kw.get("force")))
+    plans = []
+    for plan in RUN_ALL_SWEEPS:
+        exp, grids = load_plan(experiments_dir() / plan)
+        cls = get_experiment(exp)
+        axes = {}
+        for g in grids:
+            n, v = parse_grid_arg(g)
+            axes[resolve_name(n, cls.Params)] = v
+        plans.append((plan, exp, Grid(axes)))
+    for label, name, overrides, uses_cal in RUN_ALL_ORDER:
+        prepare_run(get_experiment(name), RunOptions(
+            experiment=name, config=kw.get("config"), overrides=dict(overrides), backend=kw.get("backend", "sim"),
+            port=kw.get("port"), seed=kw.get("seed", 0), rig=kw.get("rig"), controller=kw.get("controller"),
+            calibration=kw.get("calibration"), sensor_calibration=kw.get("sensor_calibration")), check_out=False)
+    for plan, exp, grid in plans:
+        validate_points(exp, grid, seed=kw.get("seed", 0), calibration=kw.get("calibration"))
+    lock = claim_run_dir(kw["out"], "--out", force=bool(kw.get("force"))) if kw.get("out") else \
+        claim_new_dir(Path("logs"), "all")
+    try:
+        return _run_all_in(lock.folder, stamp, plans, kw, as_json, t0)
+    finally:
+        lock.release()
+
+
+def _run_all_in(root: Path, stamp: str, plans, kw: dict, as_json: bool, t0: float) -> dict:
+    import time
+    from pncli.cli_common import execute_run, exit_code_of, sweep_exit_code, worst_exit_code
+    from pncli.estimation.cli import save_from_summary
+    from pncli.sweep import run_sweep
     cal_path = root / "calibration.toml"
     summaries = []
     for label, name, overrides, uses_cal in RUN_ALL_ORDER:
@@ -151,20 +181,16 @@ def run_all(kw: dict, as_json: bool) -> dict:
         s["label"] = label
         summaries.append(s)
         if name == "identify" and s["status"] == "completed":
-            thr = float(s.get("coherence_threshold", 0.9))
+            # the bar is identify's own coherence check (checks.coherence_min of its file)
+            thr = next(float(c["limit"]) for c in s["checks"] if c["name"] == "coherence_min")
             try:
                 save_from_summary(s, cal_path, thr)
             except Exception as exc:  # noqa: BLE001 - the report says so
                 s.setdefault("notes", []).append(f"calibration not saved: {exc}")
     sweeps = []
-    for plan in RUN_ALL_SWEEPS:
-        exp, grids = load_plan(experiments_dir() / plan)
-        cls = get_experiment(exp)
-        axes = {}
-        for g in grids:
-            n, v = parse_grid_arg(g)
-            axes[resolve_name(n, cls.Params)] = v
-        res = run_sweep(exp, Grid(axes), root / Path(plan).stem, calibration=str(cal_path) if cal_path.is_file() else None)
+    for plan, exp, grid in plans:
+        axes = grid.axes
+        res = run_sweep(exp, grid, root / Path(plan).stem, calibration=str(cal_path) if cal_path.is_file() else None)
         sweeps.append({"plan": plan, "experiment": exp, "grid": axes, "parquet": str(res.parquet),
                        "figure": str(res.figure) if res.figure else None, "table": res.table})
     g_rows, g_checks = _geometry_rows()
@@ -191,11 +217,14 @@ def run_all(kw: dict, as_json: bool) -> dict:
         if sw["figure"]:
             lines += [f"![sweep]({_rel(sw['figure'], root)})", ""]
     report = root / "report.md"
-    report.write_text("\n".join(lines) + "\n")
+    from pncli.validate import atomic_write_text
+    atomic_write_text(report, "\n".join(lines) + "\n")
+    code = worst_exit_code([exit_code_of(s) for s in summaries] + [sweep_exit_code(sw["table"]) for sw in sweeps]
+                           + [0 if all(c["passed"] for c in checks) else 1])
     combined = {"experiments": summaries, "checks": checks, "report": str(report), "log": str(root),
-                "wall_s": round(wall, 1),
+                "wall_s": round(wall, 1), "exit_code": code,
                 "sweeps": [{k: v for k, v in sw.items() if k != "table"} for sw in sweeps]}
-    (root / "summary.json").write_text(json.dumps(combined, indent=2, default=str) + "\n")
+    atomic_write_text(root / "summary.json", json.dumps(combined, indent=2, default=str) + "\n")
     return json.loads(json.dumps(combined, default=str))
 
 

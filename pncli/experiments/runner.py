@@ -31,7 +31,8 @@ from pncli.experiments.session import Session
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant.params import load_rig, default_rig_path
 
-__all__ = ["RunOptions", "RunContext", "run_experiment", "new_run_dir", "git_revision"]
+__all__ = ["RunOptions", "RunContext", "PreparedRun", "prepare_run", "run_experiment", "new_run_dir", "git_revision",
+           "MAX_RUN_S"]
 
 
 @dataclass
@@ -51,6 +52,7 @@ class RunOptions:
     sensor_calibration: Path | None = None
     logs_dir: Path = Path("logs")
     progress: bool = True
+    force: bool = False
 
 
 @dataclass
@@ -112,31 +114,117 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
-def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
-    """Run one experiment under the run contract; return its summary dict.
+@dataclass
+class PreparedRun:
+    """A run whose every input was checked (:func:`prepare_run`); nothing created yet."""
 
-    ``progress_factory(total_ticks) -> context manager with .update(n)`` shows progress.
+    exp: object
+    ctx: RunContext
+    efile: object
+    cfg_path: Path
+    rig_path: Path
+    cp_path: Path
+    attachments: dict
+
+
+def prepare_run(exp_cls, opts: RunOptions, check_out: bool = True) -> PreparedRun:
+    """Load and check every input of a run (files, parameters, the output folder).
+
+    Raises :class:`PncliError` (exit 2) on bad input; creates nothing.  ``pncli sweep``
+    calls it for every point before its cluster starts.
     """
+    from pncli.validate import check_output_dir, read_input_text
     if opts.backend not in ("sim", "serial"):
         raise PncliError(f"unknown backend {opts.backend!r}; allowed: sim, serial")
+    if opts.backend == "serial" and not opts.port:
+        raise PncliError("--backend serial needs --port (a device path or socket://host:port)")
+    if check_out and opts.out is not None:
+        check_output_dir(opts.out, "--out", force=opts.force)
     cfg_path = Path(opts.config) if opts.config else experiments_dir() / f"{exp_cls.name}.toml"
-    efile = load_experiment_file(cfg_path, exp_cls.Params, opts.overrides)
+    efile = load_experiment_file(cfg_path, exp_cls.Params, opts.overrides, getattr(exp_cls, "Checks", None))
     rig_path = Path(opts.rig) if opts.rig else default_rig_path()
     rig = load_rig(rig_path)
     cp_path = Path(opts.controller) if opts.controller else default_controller_path()
     cp = load_controller(cp_path)
+    attachments = {"experiment.toml": efile.text, "rig.toml": read_input_text(rig_path, "--rig"),
+                   "controller.toml": read_input_text(cp_path, "--controller")}
+    if opts.calibration:
+        # read (and check) here, whether or not the experiment uses it: nothing exists yet
+        attachments["calibration.toml"] = read_input_text(opts.calibration, "--calibration")
+        from pncli.config.schema import load_toml
+        load_toml(opts.calibration)
+    if opts.sensor_calibration:
+        read_input_text(opts.sensor_calibration, "--sensor-calibration")
     geometry = StewartGeometry(rig.geometry, rig.cylinder.stroke_m)
     ctx = RunContext(opts=opts, rig=rig, cp=cp, geometry=geometry)
     exp = exp_cls(efile)
     exp.validate(ctx)   # bad input stops here: nothing created yet
-    cp = ctx.cp
+    if opts.backend == "serial" and not getattr(exp_cls, "serial_ok", True):
+        raise PncliError(f"{exp_cls.name} runs on the simulated rig only (--backend sim): "
+                         f"{getattr(exp_cls, 'serial_reason', 'it needs the simulator')}")
+    total = exp.total_ticks() if hasattr(exp, "total_ticks") else 0
+    max_ticks = int(round(MAX_RUN_S / cp.period_s))
+    if total > max_ticks:
+        raise PncliError(f"{exp_cls.name}: the run would last {total * cp.period_s:.4g} s of device time; "
+                         f"at most {MAX_RUN_S:g} s (shorten the phases in {cfg_path})")
+    return PreparedRun(exp=exp, ctx=ctx, efile=efile, cfg_path=cfg_path, rig_path=rig_path,
+                       cp_path=cp_path, attachments=attachments)
+
+
+#: The longest run pncli starts, s of device time (an hour: the longest experiment takes minutes).
+MAX_RUN_S = 3600.0
+
+
+def _claim(opts: RunOptions, name: str):
+    from pncli.validate import claim_new_dir, claim_run_dir
+    if opts.out is not None:
+        return claim_run_dir(opts.out, "--out", force=opts.force)
+    return claim_new_dir(opts.logs_dir, name)
+
+
+def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
+    """Run one experiment under the run contract; return its summary dict.
+
+    ``progress_factory(total_ticks) -> context manager with .update(n)`` shows progress.
+    Bad input, an output folder another run owns, a device that cannot be reached:
+    :class:`PncliError` before anything exists.  A full disk: :class:`RunFault` after
+    the record is left as complete as the disk allowed.
+    """
+    prep = prepare_run(exp_cls, opts)
+    exp, ctx, efile, cfg_path = prep.exp, prep.ctx, prep.efile, prep.cfg_path
+    rig, cp, geometry = ctx.rig, ctx.cp, ctx.geometry
     backend = _make_backend(opts, rig)
-    run_dir = Path(opts.out) if opts.out else new_run_dir(opts.logs_dir, exp_cls.name)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        backend.connect()   # a port that cannot be opened or does not answer: exit 2, no folder
+    except BaseException as exc:
+        try:
+            backend.disconnect()
+        except Exception:  # noqa: BLE001
+            pass
+        if isinstance(exc, LinkLost):
+            raise PncliError(f"{opts.port}: {exc} (while connecting)") from None
+        raise
+    try:
+        lock = _claim(opts, exp_cls.name)
+    except BaseException:
+        backend.disconnect()
+        raise
+    run_dir = lock.folder
     ctx.run_dir = run_dir
     ctx.backend = backend
-    from pncli.recorder import Recorder, open_record
+    try:
+        return _run_in(prep, backend, run_dir, lock, progress_factory)
+    finally:
+        lock.release()
 
+
+def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -> dict:
+    from pncli.recorder import Recorder, open_record
+    from pncli.errors import RecordWriteFailed, RunFault
+    from pncli.validate import is_disk_full
+    exp, ctx, efile, cfg_path = prep.exp, prep.ctx, prep.efile, prep.cfg_path
+    opts, rig, cp, geometry = ctx.opts, ctx.rig, ctx.cp, ctx.geometry
+    exp_cls = type(exp)
     started = _dt.datetime.now(_dt.timezone.utc)
     meta = {
         "run": {"experiment": exp_cls.name, "backend": opts.backend, "seed": opts.seed,
@@ -157,12 +245,23 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     }
     if ctx.calibration is not None:
         meta["calibration"] = ctx.calibration
-    attachments = {"experiment.toml": efile.text, "rig.toml": Path(rig_path).read_text(),
-                   "controller.toml": Path(cp_path).read_text()}
-    if opts.calibration:
-        attachments["calibration.toml"] = Path(opts.calibration).read_text()
     rec_path = run_dir / "record.mcap"
-    rec = Recorder(rec_path, meta, attachments, centre_height_m=geometry.centre_height_m)
+    try:
+        rec = Recorder(rec_path, meta, prep.attachments, centre_height_m=geometry.centre_height_m)
+    except (OSError, RuntimeError) as exc:
+        backend.disconnect()
+        _remove_quiet(rec_path)
+        lock.abandon()
+        raise RunFault(f"cannot write the record in {run_dir}: {_io_reason(exc)}; nothing was run") from None
+    if rec.write_failure:
+        backend.disconnect()
+        try:
+            rec.finish(status="aborted", reason=f"record write failed: {rec.write_failure}")
+        except Exception:  # noqa: BLE001
+            pass
+        _remove_quiet(rec_path)
+        lock.abandon()
+        raise RunFault(f"cannot write the record in {run_dir}: {rec.write_failure}; nothing was run")
     controller = PositionController(cp, geometry)
     status, reason = "completed", ""
     wall0 = time.perf_counter()
@@ -173,13 +272,16 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
                           stroke_m=rig.cylinder.stroke_m)
         ctx.session = session
         try:
-            with backend:
-                exp.setup(ctx)
-                exp.execute(ctx)
+            exp.setup(ctx)
+            exp.execute(ctx)
         finally:
             try:
                 backend.send_action(SAFE_DUTIES)
             except Exception:  # noqa: BLE001 - venting is best effort on a dead link
+                pass
+            try:
+                backend.disconnect()   # vents every valve
+            except Exception:  # noqa: BLE001
                 pass
     except RunAborted as exc:
         status, reason = "aborted", str(exc)
@@ -190,20 +292,26 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     except PncliError as exc:
         status, reason = "aborted", str(exc)
     except Exception as exc:  # a bug: still finalise the record, then re-raise
-        rec.event(0.0, f"aborted: {type(exc).__name__}: {exc}")
-        rec.finish({"experiment": exp_cls.name, "backend": opts.backend}, status="aborted",
-                   reason=f"{type(exc).__name__}: {exc}")
-        _write_summary(run_dir, {"experiment": exp_cls.name, "backend": opts.backend,
-                                 "log": str(run_dir), "status": "aborted",
-                                 "reason": f"{type(exc).__name__}: {exc}", "figures": [],
-                                 "metrics": {}, "checks": []})
-        raise
+        if rec.write_failure:   # the bug is a consequence of the failed write
+            status, reason = "aborted", f"record write failed: {rec.write_failure}"
+        else:
+            rec.event(0.0, f"aborted: {type(exc).__name__}: {exc}")
+            rec.finish({"experiment": exp_cls.name, "backend": opts.backend}, status="aborted",
+                       reason=f"{type(exc).__name__}: {exc}")
+            _write_summary(run_dir, {"experiment": exp_cls.name, "backend": opts.backend,
+                                     "log": str(run_dir), "status": "aborted",
+                                     "reason": f"{type(exc).__name__}: {exc}", "figures": [],
+                                     "metrics": {}, "checks": []})
+            raise
     finally:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
+    t_end = ctx.session.t_s if ctx.session else 0.0
+    if rec.write_failure:
+        return _finish_after_write_failure(rec, run_dir, rec_path, exp_cls.name, opts, t_end)
     if reason:
-        rec.event(ctx.session.t_s if ctx.session else 0.0, f"{status}: {reason}")
+        rec.event(t_end, f"{status}: {reason}")
     rec.flush()
     metrics, checks = {}, []
     reader = None
@@ -227,7 +335,7 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
         "start_utc": started.isoformat(timespec="seconds"),
         "wall_s": round(wall, 3),
         "wall_control_s": round(ctx.session.wall_control_s, 3) if ctx.session else None,
-        "simulated_s": round(ctx.session.t_s, 3) if ctx.session else 0.0,
+        "simulated_s": round(t_end, 3),
         "all_checks_passed": bool(checks) and all(c.passed for c in checks),
     }
     if hasattr(backend, "timing"):
@@ -236,15 +344,62 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
         except Exception:  # noqa: BLE001
             pass
     summary.update(ctx.notes)
-    rec.finish(json.loads(json.dumps(summary, default=_json_default)), status=status, reason=reason)
+    try:
+        rec.finish(json.loads(json.dumps(summary, default=_json_default)), status=status, reason=reason)
+    except Exception:  # noqa: BLE001 - the disk filled while finishing
+        if not rec.write_failure:
+            raise
+    if rec.write_failure:
+        return _finish_after_write_failure(rec, run_dir, rec_path, exp_cls.name, opts, t_end)
     figs = []
-    if status == "completed" and reader is not None:
-        # the same messages the analysis read: the figures need no second pass over the file
-        figs = [str(p) for p in exp.figures(reader, run_dir)]
-    summary["figures"] = figs
-    _write_summary(run_dir, summary)
+    try:
+        if status == "completed" and reader is not None:
+            # the same messages the analysis read: the figures need no second pass over the file
+            figs = [str(p) for p in exp.figures(reader, run_dir)]
+        summary["figures"] = figs
+        _write_summary(run_dir, summary)
+    except OSError as exc:
+        if not is_disk_full(exc):
+            raise
+        raise RunFault(f"{run_dir}: disk full after the run ({_io_reason(exc)}): the record {rec_path} is "
+                       f"finalised with its summary ({status}); summary.json or a figure is missing "
+                       "(`pncli plot` redraws the figures)") from None
     return json.loads(json.dumps(summary, default=_json_default))
 
 
+def _io_reason(exc: BaseException) -> str:
+    if isinstance(exc, OSError):
+        return f"{exc.strerror or exc} (errno {exc.errno})" if exc.errno else str(exc)
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+def _remove_quiet(p: Path) -> None:
+    try:
+        Path(p).unlink()
+    except OSError:
+        pass
+
+
+def _finish_after_write_failure(rec, run_dir: Path, rec_path: Path, name: str, opts, t_end: float):
+    """The record could not be written (a full disk): the run stopped at the first failure."""
+    from pncli.errors import RunFault
+    try:
+        rec.finish(status="aborted", reason=f"record write failed: {rec.write_failure}")
+    except Exception:  # noqa: BLE001 - the writer has failed: the file stays as written
+        pass
+    try:
+        _write_summary(run_dir, {"experiment": name, "backend": opts.backend, "log": str(run_dir),
+                                 "record": str(rec_path), "status": "aborted",
+                                 "reason": f"record write failed: {rec.write_failure}", "figures": [],
+                                 "metrics": {}, "checks": [], "simulated_s": round(t_end, 3)})
+    except OSError:
+        pass
+    raise RunFault(f"writing the record failed ({rec.write_failure}): the run stopped at t = {t_end:.2f} s, "
+                   f"valves vented; {rec_path} holds what was written; `pncli logs recover {rec_path} "
+                   "--out FILE` makes it whole (on a disk with room)")
+
+
 def _write_summary(run_dir: Path, summary: dict) -> None:
-    (Path(run_dir) / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+    """``summary.json``, written atomically (a full disk leaves none, never a truncated one)."""
+    from pncli.validate import atomic_write_text
+    atomic_write_text(Path(run_dir) / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")

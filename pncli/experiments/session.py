@@ -18,7 +18,7 @@ import numpy as np
 
 from pncli.backends.base import Backend, SensorSample
 from pncli.control.position import PositionController
-from pncli.errors import RunAborted
+from pncli.errors import RecordWriteFailed, RunAborted
 
 __all__ = ["Session"]
 
@@ -121,6 +121,8 @@ class Session:
             self._advance()
 
     def _advance(self) -> None:
+        if self.rec.write_failure is not None:   # a full disk: stop at the first failed write
+            raise RecordWriteFailed(f"record write failed at t = {self.t_s:.2f} s: {self.rec.write_failure}")
         self.ticks += 1
         if self.progress is not None:
             self.progress(1)

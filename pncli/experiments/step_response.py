@@ -42,10 +42,20 @@ class StepParams:
     window_s: float = param(3.0, unit="s", positive=True)
 
 
+@dataclass(frozen=True)
+class StepChecks:
+    """``[checks]`` of step-response: limits per axis, % of the step."""
+
+    rms_dev_pct: float = param(unit="%", positive=True, max=100.0, help="RMS of measured - Eq. 1 model")
+    steady_state_err_pct: float = param(unit="%", positive=True, max=100.0)
+    max_cross_coupling_pct: float = param(unit="%", positive=True, max=100.0)
+
+
 class StepResponse(Experiment):
     name = "step-response"
     title = "Fig. 8: positioning step responses"
     Params = StepParams
+    Checks = StepChecks
 
     def validate(self, ctx) -> None:
         p = self.p
@@ -132,9 +142,9 @@ class StepResponse(Experiment):
             cross = float(exc.max())
             metrics[a] = {"rms_dev_pct": rms, "steady_state_err_pct": sse, "max_cross_coupling_pct": cross,
                           "step": float(amp), "unit": "m" if i < 3 else "rad"}
-            checks.append(Check(f"{a}.rms_dev_pct", rms, lim.get("rms_dev_pct", 5.0)))
-            checks.append(Check(f"{a}.steady_state_err_pct", sse, lim.get("steady_state_err_pct", 2.0)))
-            checks.append(Check(f"{a}.max_cross_coupling_pct", cross, lim.get("max_cross_coupling_pct", 5.0)))
+            checks.append(Check(f"{a}.rms_dev_pct", rms, lim["rms_dev_pct"]))
+            checks.append(Check(f"{a}.steady_state_err_pct", sse, lim["steady_state_err_pct"]))
+            checks.append(Check(f"{a}.max_cross_coupling_pct", cross, lim["max_cross_coupling_pct"]))
         return metrics, checks
 
     def figures(self, reader, out_dir: Path, others=()):

@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from pncli.errors import SimulationDiverged
 from pncli.kinematics._kernels import rot_rpy, rpy_rate_matrix
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant import core
@@ -175,6 +176,10 @@ class SimulatedRig:
         self._flows_out = flows_out
         self._last_duties = d
         self.k += 1
+        if not np.isfinite(self.x).all():
+            bad = [i for i in range(self.x.size) if not np.isfinite(self.x[i])]
+            raise SimulationDiverged(f"the simulated rig diverged at t = {self.t_s:.3f} s (state entries "
+                                     f"{bad[:6]} not finite): stopped for safety, valves vented")
 
     def _aux(self):
         t = self.t_s

@@ -33,12 +33,15 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import json
+import logging
 import math
 import os
+import re
 import signal
 import struct
 import threading
 import time
+import weakref
 from functools import partial
 from pathlib import Path
 
@@ -97,6 +100,46 @@ def _signals_deferred():
             signal.signal(sig, handler)
         for sig in dict.fromkeys(caught):
             old[sig](sig, None)
+
+
+class _WriteFailureWatch(logging.Handler):
+    """Notes a failed write of the MCAP writer on every live :class:`Recorder`.
+
+    The Rust writer of ``foxglove-sdk`` does not raise from ``log``: a failed write
+    (a full disk) is reported once through Python's ``logging`` (logger ``foxglove``),
+    then every later message as ``AttemptedWriteAfterFailure``.  This handler turns the
+    first report into :attr:`Recorder.write_failure` (which the tick loop checks) and
+    keeps the thousands of repeats off the terminal; other warnings of the SDK go to
+    stderr as one ``warning:`` line each.
+    """
+
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.recorders: weakref.WeakSet = weakref.WeakSet()
+
+    def emit(self, record) -> None:
+        try:
+            msg = record.getMessage()
+        except Exception:  # noqa: BLE001 - a logging handler must not raise
+            return
+        if "McapError" not in msg and "MCAP error" not in msg:
+            import sys
+            print(f"warning: foxglove: {msg}", file=sys.stderr)
+            return
+        if "AttemptedWriteAfterFailure" in msg:
+            why = "a write to the record failed"
+        else:
+            m = re.search(r"OSError\((\d+), '([^']*)'\)", msg)
+            why = f"{m.group(2)} (errno {m.group(1)})" if m else msg.split(":", 1)[-1].strip()[:200]
+        for rec in list(self.recorders):
+            if rec.write_failure is None and not rec.finished:
+                rec.write_failure = why
+
+
+_WATCH = _WriteFailureWatch()
+_FG_LOGGER = logging.getLogger("foxglove")
+_FG_LOGGER.addHandler(_WATCH)
+_FG_LOGGER.propagate = False
 
 
 def _bad_time(t_s) -> ValueError:
@@ -202,6 +245,8 @@ class Recorder:
         self.arrow_m_per_N = float(arrow_m_per_N)
         #: Summary items used by :meth:`close` (callers may fill it as the run goes).
         self.summary: dict = {}
+        #: Why writing the record failed (a full disk), None while every write succeeded.
+        self.write_failure: str | None = None
         self.finished = False
         self.status: str | None = None
         #: topic -> [message count, log function of its channel, None until it exists]
@@ -229,6 +274,7 @@ class Recorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._foxglove = foxglove
         self._file = _RecordFile(self.path)
+        _WATCH.recorders.add(self)
         try:
             self._context = foxglove.Context()
             options = MCAPWriteOptions(

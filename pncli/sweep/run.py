@@ -20,7 +20,39 @@ import pandas as pd
 from pncli.errors import PncliError
 from pncli.sweep.grid import Grid
 
-__all__ = ["SweepResult", "run_sweep", "run_point"]
+__all__ = ["SweepResult", "run_sweep", "run_point", "validate_points", "check_sweep_out"]
+
+
+def validate_points(experiment: str, grid: Grid, seed: int = 0, config: str | None = None,
+                    calibration: str | None = None, backend: str = "sim") -> None:
+    """Check every point of ``grid`` as its run would (schema, bounds, the experiment's
+    own checks) before a cluster or a folder exists; :class:`PncliError` names the point."""
+    from pncli.experiments.registry import get_experiment
+    from pncli.experiments.runner import RunOptions, prepare_run
+    cls = get_experiment(experiment)
+    for pt in grid.points():
+        try:
+            prepare_run(cls, RunOptions(experiment, config=config, overrides=dict(pt), seed=seed,
+                                        calibration=calibration, backend=backend, progress=False),
+                        check_out=False)
+        except PncliError as exc:
+            where = ", ".join(f"{k}={v}" for k, v in pt.items())
+            raise type(exc)(f"sweep point {where}: {exc}") from None
+
+
+def check_sweep_out(out, experiment: str) -> Path:
+    """A sweep's ``--out``: new, or the folder of an earlier sweep of ``experiment`` (resumed)."""
+    from pncli.validate import check_output_dir
+    p = check_output_dir(out, "--out", resume_marker="sweep.json")
+    sj = p / "sweep.json"
+    if sj.is_file():
+        try:
+            other = json.loads(sj.read_text()).get("experiment")
+        except (OSError, ValueError, AttributeError):
+            other = None
+        if other != experiment:
+            raise PncliError(f"--out {p}: holds a sweep of {other!r}, not of {experiment!r}; give another folder")
+    return p
 
 
 def run_point(experiment: str, overrides: dict, out: str, seed: int, config: str | None,
@@ -30,9 +62,10 @@ def run_point(experiment: str, overrides: dict, out: str, seed: int, config: str
     from pncli.experiments.runner import RunOptions, run_experiment
     t0 = time.perf_counter()
     try:
+        # the sweep owns its point folders: a point left unfinished by a killed sweep is redone
         s = run_experiment(get_experiment(experiment),
                            RunOptions(experiment, config=config, overrides=overrides, out=Path(out), seed=seed,
-                                      calibration=calibration, progress=False))
+                                      calibration=calibration, progress=False, force=True))
     except BaseException as exc:  # noqa: BLE001 - a point's failure is data
         s = {"experiment": experiment, "status": "failed", "reason": f"{type(exc).__name__}: {exc}",
              "metrics": {}, "checks": [], "log": out}
@@ -65,23 +98,31 @@ def _connect(scheduler: str | None, workers: int | None):
     if scheduler:
         try:
             return Client(scheduler, timeout="4s"), None
-        except (OSError, TimeoutError) as exc:
-            raise PncliError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise PncliError(f"cannot reach the Dask scheduler at {scheduler}: "
+                             f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
     import os
     n = workers or os.cpu_count() or 1
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
     return Client(cluster), cluster
 
 
-def run_sweep(experiment: str, grid: Grid, out: Path, scheduler: str | None = None, workers: int | None = None,
-              seed: int = 0, config: str | None = None, progress=None, calibration: str | None = None) -> SweepResult:
-    """Run ``grid`` of ``experiment`` into ``out``; return the gathered table."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+def run_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | None = None,
+              workers: int | None = None, seed: int = 0, config: str | None = None, progress=None,
+              calibration: str | None = None, logs_dir: Path = Path("logs")) -> SweepResult:
+    """Run ``grid`` of ``experiment`` into ``out``; return the gathered table.
+
+    ``out`` None: a new folder ``<logs_dir>/<time>-sweep-<experiment>[-N]``.  The folder is
+    created (and locked for the sweep's lifetime) only once the cluster is reachable.
+    """
+    from pncli.validate import claim_new_dir, claim_run_dir
     points = grid.points()
     todo, done = [], []
     for pt in points:
-        d = out / Grid.point_id(pt)
+        if out is None:
+            todo.append(pt)
+            continue
+        d = Path(out) / Grid.point_id(pt)
         sj = d / "summary.json"
         if sj.is_file():
             try:
@@ -93,8 +134,27 @@ def run_sweep(experiment: str, grid: Grid, out: Path, scheduler: str | None = No
                 pass
         todo.append(pt)
     results = list(done)
+    client, cluster = _connect(scheduler, workers) if todo else (None, None)
+    try:
+        lock = claim_new_dir(logs_dir, f"sweep-{experiment}") if out is None else \
+            claim_run_dir(out, "--out", check_markers=False)
+    except BaseException:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+        raise
+    out = lock.folder
+    try:
+        return _run_claimed(experiment, grid, out, points, todo, done, results, client, cluster, seed, config,
+                            calibration, progress)
+    finally:
+        lock.release()
+
+
+def _run_claimed(experiment, grid, out, points, todo, done, results, client, cluster, seed, config,
+                 calibration, progress) -> SweepResult:
     if todo:
-        client, cluster = _connect(scheduler, workers)
         try:
             from dask.distributed import as_completed
             futs = {client.submit(run_point, experiment, pt, str(out / Grid.point_id(pt)), seed, config,
@@ -131,10 +191,11 @@ def run_sweep(experiment: str, grid: Grid, out: Path, scheduler: str | None = No
     pq = out / "sweep.parquet"
     table.to_parquet(pq)
     fig = _figure(table, names, out, experiment)
-    (out / "sweep.json").write_text(json.dumps({"experiment": experiment, "grid": grid.axes,
-                                                 "points": len(points), "ran": len(todo),
-                                                 "skipped": len(done), "parquet": str(pq),
-                                                 "figure": str(fig) if fig else None}, indent=2))
+    from pncli.validate import atomic_write_text
+    atomic_write_text(out / "sweep.json", json.dumps({"experiment": experiment, "grid": grid.axes,
+                                                      "points": len(points), "ran": len(todo),
+                                                      "skipped": len(done), "parquet": str(pq),
+                                                      "figure": str(fig) if fig else None}, indent=2))
     return SweepResult(table, pq, fig, out, skipped=len(done), ran=len(todo))
 
 
