@@ -37,6 +37,7 @@ def _check_save_path(save) -> Path | None:
     """Refuse an unusable ``--save`` target before anything runs."""
     if save is None:
         return None
+    from pncli.validate import check_output_file
     p = Path(save)
     if p.is_dir():
         raise PncliError(f"--save {p}: is a directory; give a file path (e.g. {p / 'calibration.toml'})")
@@ -44,7 +45,7 @@ def _check_save_path(save) -> Path | None:
         raise PncliError(f"--save {p}: folder {p.parent} does not exist")
     if p.suffix != ".toml":
         raise PncliError(f"--save {p}: the calibration file must end in .toml")
-    return p
+    return check_output_file(p, "--save")   # writable: refused now, not after the whole run
 
 
 def save_from_summary(summary: dict, path: Path, coherence_min: float) -> Path:

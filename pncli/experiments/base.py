@@ -30,11 +30,13 @@ __all__ = ["Experiment", "ExperimentFile", "Check", "NoChecks", "load_experiment
 
 
 def experiments_dir() -> Path:
-    """The project's ``experiments/`` folder (next to the package, or the current directory's)."""
-    here = Path(__file__).resolve().parents[2] / "experiments"
-    if here.is_dir():
-        return here
-    return Path.cwd() / "experiments"
+    """The experiment files shipped with the package (``pncli/data/experiments``).
+
+    They are package data, so an installed pncli finds them from any folder; the
+    clone's top-level ``experiments/`` is a symbolic link to this folder (one copy).
+    """
+    from importlib import resources
+    return Path(str(resources.files("pncli") / "data" / "experiments"))
 
 
 @dataclass(frozen=True)

@@ -165,13 +165,17 @@ class SimulatedRig:
             stats = self.integrator_stats = np.zeros(3, dtype=np.int64)
         # one compiled call: duty clipping, valve schedule, Dormand-Prince 5(4) over the
         # period split at the valve switching instants, mean port flows
-        self.rk4_steps += core.step_period(
-            self.x, np.ascontiguousarray(duties, dtype=float).reshape(6), T, v.opening_delay_s,
-            v.closing_delay_s, v.pwm_resolution_s, self._coil_prev, self._valve_now, self._ev_t,
-            self._ev_s, self._ev_n, self._seg_t, self._seg_v, self._push(t0), self._push(t0 + T),
-            self._flink(t0), self._flink(t0 + T), self.prm, self._base, self._plat, self._L0,
-            self._fing, self.rig.integrator.max_step_s, core.ATOL, self._open_time, d, flows_in,
-            flows_out, stats)
+        try:
+            self.rk4_steps += core.step_period(
+                self.x, np.ascontiguousarray(duties, dtype=float).reshape(6), T, v.opening_delay_s,
+                v.closing_delay_s, v.pwm_resolution_s, self._coil_prev, self._valve_now, self._ev_t,
+                self._ev_s, self._ev_n, self._seg_t, self._seg_v, self._push(t0), self._push(t0 + T),
+                self._flink(t0), self._flink(t0 + T), self.prm, self._base, self._plat, self._L0,
+                self._fing, self.rig.integrator.max_step_s, core.ATOL, self._open_time, d, flows_in,
+                flows_out, stats)
+        except RuntimeError as exc:   # the integrator gave up (NaN or a blow-up): not a bug to show
+            raise SimulationDiverged(f"the simulated rig diverged at t = {t0:.3f} s ({exc}): stopped for "
+                                     "safety, valves vented") from None
         self._flows_in = flows_in
         self._flows_out = flows_out
         self._last_duties = d

@@ -42,8 +42,13 @@ def replay_command(log, spawn, connect, save, speed):
     """Replay the record LOG in rerun: the rig in 3-D and its time series."""
     if sum([bool(spawn), connect is not None, save is not None]) > 1:
         raise PncliError("replay: use only one of --spawn, --connect, --save")
-    if speed < 0:
-        raise PncliError(f"replay: --speed must be >= 0, got {speed}")
+    if not (speed >= 0 and speed < float("inf")):
+        raise PncliError(f"replay: --speed must be a finite number >= 0, got {speed}")
+    if save is not None:
+        from pncli.validate import check_output_file
+        check_output_file(save, "--save")   # before rerun opens a sink (and warns at exit)
+        if not str(save).endswith(".rrd"):
+            raise PncliError(f"--save {save}: the file must end in .rrd")
     rd = _open(log)
     from pncli.recorder.replay import replay  # rerun is heavy: import on use
     notes = replay(rd, spawn=spawn, connect=connect, save=save, speed=speed)
@@ -86,7 +91,12 @@ def logs_group(ctx, logs_dir, as_json):
 def recover_command(log, out):
     """Finalise the record LOG whose writer died (status "interrupted")."""
     from pncli.recorder.recover import recover
+    from pncli.validate import check_figure_dir, check_output_file
     path = resolve_record(log)
+    if out is not None:
+        check_output_file(out, "--out")
+    else:
+        check_figure_dir(path.parent, "record folder")
     rd = open_record(path)
     if not rd.truncated:
         click.echo(f"{path} is complete (status {rd.status}); nothing to recover")
@@ -106,9 +116,11 @@ def recover_command(log, out):
 def export_command(log, fmt, out_dir):
     """Export every topic of the record LOG as one table per topic."""
     from pncli.recorder.export import export_record
+    from pncli.validate import check_figure_dir
     path = resolve_record(log)
-    rd = _open(path)
     out = out_dir if out_dir is not None else path.parent / "export"
+    check_figure_dir(out)
+    rd = _open(path)
     files = export_record(rd, out, fmt)
     click.echo(f"wrote {len(files)} files to {out}")
 

@@ -63,7 +63,8 @@ class RecordReader:
         self.truncated = not s.complete
         self.warning = ""
         if self.truncated:
-            self.warning = (f"{self.path}: truncated record ({s.problem}); read {s.chunks} complete "
+            what = (f"{s.damaged_chunks} damaged chunk(s) skipped" if s.damaged_chunks else "truncated record")
+            self.warning = (f"{self.path}: {what} ({s.problem}); read {s.chunks} complete "
                             f"chunks, {len(s.messages)} messages; `pncli logs recover {self.path}` "
                             f"finalises it")
         self._by_topic: dict[str, list] = {}

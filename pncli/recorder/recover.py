@@ -58,6 +58,21 @@ def recover(path, out=None) -> Path:
         return path
     target = Path(out) if out is not None else path
     tmp = target.with_name(target.name + ".recovering")
+    try:
+        _rewrite(s, tmp)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+    if out is None:
+        os.replace(path, path.with_name(path.name + ".truncated"))
+    os.replace(tmp, target)
+    return target
+
+
+def _rewrite(s, tmp: Path) -> None:
     library = (s.header.library if s.header else "") + " (recovered by pncli)"
     with open(tmp, "wb") as f:
         w = Writer(f, chunk_size=DEFAULT_CHUNK_SIZE, compression=CompressionType.ZSTD)
@@ -82,14 +97,25 @@ def recover(path, out=None) -> Path:
             counts[topic] = counts.get(topic, 0) + 1
             end_ns = max(end_ns, m.log_time)
         w.flush()  # the last chunk goes before the summary record
-        w.add_metadata("summary", md.encode({
-            "status": "interrupted", "reason": RECOVERED_REASON, "end_t_s": end_ns * 1e-9,
-            "message_counts": counts, "recovered": True, "recovered_from": s.problem,
-        }))
+        w.add_metadata("summary", md.encode(recovered_summary(s, end_ns, counts)))
         w.finish()
         f.flush()
         os.fsync(f.fileno())
-    if out is None:
-        os.replace(path, path.with_name(path.name + ".truncated"))
-    os.replace(tmp, target)
-    return target
+
+
+def recovered_summary(s, end_ns: int, counts: dict) -> dict:
+    """The summary of a recovered record.
+
+    A record that kept the writer's own ``summary`` record (a finished run whose index,
+    summary section or footer was lost) keeps it, status and metrics included; only a
+    record whose writer died before finishing is marked ``interrupted``.
+    """
+    written = [m for m in s.metadata if m.name == "summary"]
+    if written:
+        rec = md.decode(dict(written[-1].metadata))
+        rec["recovered"] = True
+        rec["recovered_from"] = s.problem
+        rec["message_counts"] = counts
+        return rec
+    return {"status": "interrupted", "reason": RECOVERED_REASON, "end_t_s": end_ns * 1e-9,
+            "message_counts": counts, "recovered": True, "recovered_from": s.problem}

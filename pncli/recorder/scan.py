@@ -5,7 +5,10 @@ reader of the ``mcap`` package so that a file without a footer (a writer killed 
 SIGKILL, a full disk, a power cut) yields every complete chunk instead of an error.
 Each record's length is checked against the file size before it is parsed, and each
 chunk's CRC is checked before its messages are kept, so a half-written chunk is
-dropped as a whole.
+dropped as a whole.  A damaged chunk in the middle of the file (flipped bytes) is
+skipped and the scan goes on with the next record: every intact chunk after it is
+read; the scan is then not ``complete`` (``pncli logs recover`` rewrites the file
+without the damaged chunk).
 """
 
 from __future__ import annotations
@@ -53,6 +56,8 @@ class Scan:
         Why the scan stopped early ("" when complete).
     chunks : int
         Number of complete chunks read.
+    damaged_chunks : int
+        Chunks skipped because their content was damaged (CRC, decompression).
     """
 
     header: Header | None = None
@@ -64,6 +69,10 @@ class Scan:
     complete: bool = False
     problem: str = ""
     chunks: int = 0
+    damaged_chunks: int = 0
+
+
+_OPCODES = frozenset(int(o) for o in Opcode)
 
 
 def _opname(opcode: int) -> str:
@@ -136,6 +145,13 @@ def scan(path, messages: bool = True) -> Scan:
             elif opcode in _PARSERS and (messages or opcode not in (Opcode.SCHEMA, Opcode.CHANNEL)):
                 rec = _PARSERS[opcode](ReadDataStream(BytesIO(data[start:end])))
         except Exception as e:  # damaged record: keep what came before it
+            if opcode == Opcode.CHUNK and (end == n or (end < n and data[end] in _OPCODES)):
+                # the chunk's frame is intact, its content is not: skip it, read on
+                out.damaged_chunks += 1
+                if not out.problem:
+                    out.problem = f"damaged chunk at byte {pos} skipped: {e}"
+                pos = end
+                continue
             out.problem = f"unreadable {_opname(opcode)} record at byte {pos}: {e}"
             break
         pos = end
@@ -150,8 +166,8 @@ def scan(path, messages: bool = True) -> Scan:
         elif isinstance(rec, Attachment):
             out.attachments.append(rec)
         elif isinstance(rec, Footer):
-            out.complete = data[pos:pos + 8] == MAGIC
-            if not out.complete:
+            out.complete = data[pos:pos + 8] == MAGIC and not out.damaged_chunks
+            if data[pos:pos + 8] != MAGIC:
                 out.problem = "file ends without the closing magic"
             break
         elif rec is not None:

@@ -532,6 +532,10 @@ class Recorder:
                 self._file.finalised()
             else:
                 self._file.close()
+                try:  # into /dev/null now: the writer is spent, and says nothing at exit
+                    self._writer.close()
+                except Exception:  # noqa: BLE001 - a failed writer refuses to close
+                    pass
 
     def close(self) -> None:
         """Finish with :attr:`summary` and status ``completed`` if not finished yet."""

@@ -36,7 +36,8 @@ def _err(line: str) -> None:
               help="Serve on a loopback TCP port instead (PORT 0 = any free port).")
 @click.option("--mode", type=click.Choice(["realtime", "lockstep"]), default="realtime", show_default=True,
               help="realtime: 10 ms ticks on absolute deadlines; lockstep: one tick per command (tests).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Plant seed (sensor offsets and noise).")
+@click.option("--seed", type=click.IntRange(0, 2 ** 32 - 1), default=0, show_default=True,
+              help="Plant seed (sensor offsets and noise).")
 @click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default=None,
               help="Rig parameter file (default: the packaged rig.toml).")
 @click.option("--initial", type=click.Choice(["vented", "home"]), default="vented", show_default=True,
@@ -59,8 +60,14 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
                                 load_fault_plan, parse_host_port)
     from pncli.plant.params import load_rig
 
+    from pncli.validate import check_output_file
     if use_pty and tcp:
         raise click.UsageError("--pty and --tcp are exclusive")
+    # outputs checked now, not at the first fault or at Ctrl-C
+    if fault_log:
+        check_output_file(fault_log, "--fault-log")
+    if stats_path:
+        check_output_file(stats_path, "--stats")
     rig = load_rig(rig_path)
     plan = load_fault_plan(faults_path) if faults_path else None
     logf = open(fault_log, "w", encoding="utf-8") if fault_log else None
@@ -115,10 +122,14 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
         stats = emu.stats()
         if logf is not None:
             logf.close()
-        if stats_path:
-            with open(stats_path, "w", encoding="utf-8") as f:
-                json.dump(stats, f, indent=2)
         _err("emulator stats: " + json.dumps(stats))
+        if stats_path:
+            from pncli.validate import atomic_write_text
+            try:
+                atomic_write_text(stats_path, json.dumps(stats, indent=2))
+            except OSError as e:
+                raise PncliError(f"--stats {stats_path}: cannot write it ({e.strerror or e}); "
+                                 "the statistics are on the line above") from None
 
 
 @click.command("calibrate-sensors")
@@ -137,6 +148,12 @@ def calibrate_sensors(port, out_path, samples, base_path, timeout_s):
     Vent the rig (no run active), let it come to rest on its retracted stops and touch
     nothing.  The device stays DISARMED throughout.
     """
+    from pncli.validate import check_output_file, check_timeout_s
+    check_timeout_s(timeout_s, "--timeout", max_s=60.0)
+    check_output_file(out_path, "--out")   # before the samples are collected
+    if base_path is not None:
+        from pncli.validate import read_input_text
+        read_input_text(base_path, "--calibration")
     backend = open_serial_backend(port, base_path, timeout_s=timeout_s, arm_on_command=False)
     try:
         backend.connect()
