@@ -87,6 +87,8 @@ BAD = [
     # D: a port that cannot be opened; an experiment that cannot run on a rig
     ["run", "step-response", "--backend", "serial", "--port", "/dev/nonexistent-tty"],
     ["run", "step-response", "--backend", "serial"],
+    ["run", "step-response", "--backend", "serial", "--port", "socket://127.0.0.1:9"],
+    ["identify", "--backend", "serial", "--port", "socket://127.0.0.1:9"],
     ["run", "compliance-frequency", "--backend", "serial", "--port", "/dev/nonexistent-tty"],
     # E: run all validates first
     ["run", "all", "--backend", "hardware"],

@@ -214,8 +214,10 @@ def identified(tmp_path_factory):
     from pncli.estimation.cli import identify
     d = tmp_path_factory.mktemp("ident")
     r = CliRunner().invoke(identify, ["--json", "--out", str(d / "run"), "--save", str(d / "cal.toml")])
-    assert r.exit_code == 0, r.output
-    return json.loads(r.output), d
+    s = json.loads(r.output)
+    # exit 0 only when every check passed, 1 when the run completed with a failed check
+    assert s["status"] == "completed" and r.exit_code == (0 if s["all_checks_passed"] else 1), r.output
+    return s, d
 
 
 def test_identify_run(identified, geometry, cp):
@@ -261,8 +263,8 @@ def test_force_estimation_with_calibration_beats_model(identified, tmp_path):
     runs = {}
     for tag, extra in (("model", []), ("cal", ["--calibration", str(d / "cal.toml")])):
         r = CliRunner().invoke(run_force_estimation, ["--json", "--out", str(tmp_path / tag)] + extra)
-        assert r.exit_code == 0, r.output
         runs[tag] = json.loads(r.output)
+        assert r.exit_code == (0 if runs[tag]["all_checks_passed"] else 1), r.output
     cal, model = runs["cal"]["metrics"], runs["model"]["metrics"]
     assert runs["cal"]["metrics"]["impedance"]["source"] == "identified"
     assert cal["push"]["rms_err_pct_of_peak"] < 10

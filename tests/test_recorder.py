@@ -277,7 +277,11 @@ def test_corrupt_chunk_is_dropped_not_fatal(tmp_path):
     assert rd.truncated
     seq = rd.table("/sensors")["seq"].to_numpy()
     assert 0 < len(seq) < 600
-    np.testing.assert_array_equal(seq, np.arange(len(seq)))
+    # the damaged chunk is dropped whole; the intact chunks after it are read (issue 14)
+    assert seq[-1] == 599 and len(np.unique(seq)) == len(seq)
+    gaps = np.flatnonzero(np.diff(seq) != 1)
+    assert len(gaps) == 1
+    np.testing.assert_array_equal(seq[:gaps[0] + 1], np.arange(gaps[0] + 1))
 
 
 _CHILD_LOOP = """

@@ -61,14 +61,28 @@ def test_small_sweep_on_a_cluster_through_scheduler_and_resume(cluster, tmp_path
     assert json.loads((out / "sweep.json").read_text())["skipped"] == 2
 
 
-def test_failing_point_is_recorded_not_fatal(cluster, tmp_path, capsys):
+def test_bad_point_is_refused_before_the_cluster(tmp_path, capsys):
+    """Every point is checked against the experiment's schema before a cluster or a folder
+    exists (issue 14): one error line naming the point, exit 2, nothing created."""
     out = tmp_path / "sw"
-    code, stdout, err = run_cli(["sweep", "open-loop", "--grid", "duration_s=0.5,-1", "--scheduler",
-                                 cluster.scheduler_address, "--out", str(out), "--json"], capsys)
-    rows = {r["duration_s"]: r for r in json.loads(stdout)}
-    assert code == 0
-    assert rows[0.5]["status"] == "completed"
-    assert rows[-1.0]["status"] == "failed" and "must be > 0" in rows[-1.0]["reason"]
+    code, stdout, err = run_cli(["sweep", "open-loop", "--grid", "duration_s=0.5,-1", "--out", str(out),
+                                 "--json"], capsys)
+    assert code == 2 and err.count("\n") == 1
+    assert "sweep point duration_s=-1" in err and "must be > 0" in err
+    assert not out.exists()
+
+
+def test_sweep_exit_code_is_its_worst_point():
+    import pandas as pd
+    from pncli.cli_common import sweep_exit_code
+    t = pd.DataFrame({"status": ["completed", "completed"], "checks_passed": [2, 2], "checks_total": [2, 2]})
+    assert sweep_exit_code(t) == 0
+    t.loc[1, "checks_passed"] = 1
+    assert sweep_exit_code(t) == 1
+    t.loc[0, "status"] = "failed"
+    assert sweep_exit_code(t) == 3
+    t.loc[1, "status"] = "interrupted"
+    assert sweep_exit_code(t) == 130
 
 
 @pytest.mark.parametrize("args,needle", [

@@ -100,13 +100,13 @@ def report_rows(summaries: list[dict]) -> list[str]:
             verdict = ("pass" if all(c["passed"] for c in s["checks"]) else "FAIL") if s["checks"] \
                 else "reported (not checked)"
             rows.append(f"| Fig. 10 K_d = {m['kd']:g} N/mm: α / β error, force error, displayed stiffness "
-                        f"(loading / hold) | {claim} | {m['alpha_err_deg']:.2f}° / {m['beta_err_deg']:.2f}°, "
-                        f"{m['force_rms_err_pct']:.1f} %, {m['displayed_stiffness_N_per_mm']:.2f} / "
-                        f"{m['hold_stiffness_N_per_mm']:.2f} N/mm | stiffness {m['stiffness_err_pct']:.0f} % "
+                        f"(loading / hold) | {claim} | {_fmt(m.get('alpha_err_deg'), '.2f')}° / {_fmt(m.get('beta_err_deg'), '.2f')}°, "
+                        f"{_fmt(m.get('force_rms_err_pct'), '.1f')} %, {_fmt(m.get('displayed_stiffness_N_per_mm'), '.2f')} / "
+                        f"{_fmt(m.get('hold_stiffness_N_per_mm'), '.2f')} N/mm | stiffness {_fmt(m.get('stiffness_err_pct'), '.0f')} % "
                         f"(loading) | {verdict} |")
         if s["experiment"] == "compliance-frequency" and m:
             rows.append(f"| Fig. 7: x, y, z curves of R coincide (Eq. 13) | \"equivalent except the static gain\" | "
-                        f"model spread {m['model_xyz_spread_db']:.2f} dB; measured vs model ≤ "
+                        f"model spread {_fmt(m.get('model_xyz_spread_db'), '.2f')} dB; measured vs model ≤ "
                         f"{max(v['max_abs_err_db'] for k, v in m.items() if isinstance(v, dict)):.1f} dB | — | "
                         f"{'pass' if all(c['passed'] for c in s['checks']) else 'FAIL'} |")
         if s["experiment"] == "step-response":
@@ -115,8 +115,8 @@ def report_rows(summaries: list[dict]) -> list[str]:
                     continue
                 ok = all(c["passed"] for c in s["checks"] if c["name"].startswith(ax + "."))
                 rows.append(f"| Fig. 8 step response {ax}: RMS deviation from Eq. 1 / steady-state error / "
-                            f"largest cross-coupling | \"almost the same as the model\" | {m['rms_dev_pct']:.2f} / "
-                            f"{m['steady_state_err_pct']:.2f} / {m['max_cross_coupling_pct']:.2f} % of step | — | "
+                            f"largest cross-coupling | \"almost the same as the model\" | {_fmt(m.get('rms_dev_pct'), '.2f')} / "
+                            f"{_fmt(m.get('steady_state_err_pct'), '.2f')} / {_fmt(m.get('max_cross_coupling_pct'), '.2f')} % of step | — | "
                             f"{'pass' if ok else 'FAIL'} (< 5 / 2 / 5 %) |")
     return rows
 

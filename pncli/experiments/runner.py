@@ -14,8 +14,10 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import json
+import math
 import subprocess
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -102,6 +104,17 @@ def _make_backend(opts: RunOptions, rig):
             raise PncliError(f"serial backend unavailable: {exc}") from None
         return open_serial_backend(opts.port, opts.sensor_calibration)
     raise PncliError(f"unknown backend {opts.backend!r}; allowed: sim, serial")
+
+
+def _finite(obj):
+    """``obj`` with NaN and infinities replaced by None (valid JSON; a NaN metric is "none")."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
 
 
 def _json_default(o):
@@ -317,7 +330,10 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -
     reader = None
     try:
         reader = open_record(rec_path)  # every message is in complete chunks after the flush
-        metrics, checks = exp.analyse(reader) if status == "completed" else ({}, [])
+        with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"):
+            # a run without the data a metric needs gives NaN (a failed check), not warnings
+            warnings.simplefilter("ignore", RuntimeWarning)
+            metrics, checks = exp.analyse(reader) if status == "completed" else ({}, [])
     except Exception as exc:  # noqa: BLE001
         if status == "completed":
             status, reason = "aborted", f"analysis failed: {type(exc).__name__}: {exc}"
@@ -345,7 +361,7 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -
             pass
     summary.update(ctx.notes)
     try:
-        rec.finish(json.loads(json.dumps(summary, default=_json_default)), status=status, reason=reason)
+        rec.finish(_finite(json.loads(json.dumps(summary, default=_json_default))), status=status, reason=reason)
     except Exception:  # noqa: BLE001 - the disk filled while finishing
         if not rec.write_failure:
             raise
@@ -364,7 +380,7 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -
         raise RunFault(f"{run_dir}: disk full after the run ({_io_reason(exc)}): the record {rec_path} is "
                        f"finalised with its summary ({status}); summary.json or a figure is missing "
                        "(`pncli plot` redraws the figures)") from None
-    return json.loads(json.dumps(summary, default=_json_default))
+    return _finite(json.loads(json.dumps(summary, default=_json_default)))
 
 
 def _io_reason(exc: BaseException) -> str:
@@ -402,4 +418,5 @@ def _finish_after_write_failure(rec, run_dir: Path, rec_path: Path, name: str, o
 def _write_summary(run_dir: Path, summary: dict) -> None:
     """``summary.json``, written atomically (a full disk leaves none, never a truncated one)."""
     from pncli.validate import atomic_write_text
-    atomic_write_text(Path(run_dir) / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    text = json.dumps(_finite(json.loads(json.dumps(summary, default=_json_default))), indent=2)
+    atomic_write_text(Path(run_dir) / "summary.json", text + "\n")
