@@ -48,7 +48,8 @@ def cli():
     Exit codes (every command; for `run all` and `sweep` the worst run):
       0    completed, every check passed
       1    completed, a check failed
-      2    bad input or a device that cannot be reached (nothing created)
+      2    bad input, an unwritable output or a device that cannot be
+           reached (nothing created)
       3    stopped for safety or by a fault (stroke, divergence, link
            lost, disk full); the record is finalised as far as possible
       130  interrupted (Ctrl-C)
@@ -236,7 +237,7 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
         out = check_sweep_out(out, experiment)
     validate_points(experiment, grid, seed=seed, config=config, calibration=calibration)  # before any cluster
     n = len(grid.points())
-    bar = None if as_json else _Progress(n, f"{'sweep ' + experiment:>18s}")
+    bar = None if as_json or not sys.stderr.isatty() else _Progress(n, f"{'sweep ' + experiment:>18s}")
     try:
         res = run_sweep(experiment, grid, out, scheduler=scheduler, workers=workers, seed=seed,
                         config=config, progress=bar.update if bar else None, calibration=calibration)

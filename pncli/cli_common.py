@@ -61,6 +61,14 @@ class Progress:
         self._bar.__exit__(None, None, None)
 
 
+def _interactive() -> bool:
+    """A progress bar only on a terminal (a log file or a pipe gets no bar label lines)."""
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
 def progress_factory(label):
     return lambda total: Progress(total, label)
 
@@ -74,7 +82,7 @@ def execute_run(name, as_json, overrides=None, **kw) -> dict:
                       backend=kw.get("backend", "sim"), port=kw.get("port"), seed=kw.get("seed", 0),
                       out=kw.get("out"), rig=kw.get("rig"), controller=kw.get("controller"),
                       calibration=kw.get("calibration"), sensor_calibration=kw.get("sensor_calibration"),
-                      progress=not as_json, force=bool(kw.get("force", False)))
+                      progress=not as_json and _interactive(), force=bool(kw.get("force", False)))
     return run_experiment(cls, opts, progress_factory(f"{name:>18s}"))
 
 

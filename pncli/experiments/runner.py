@@ -233,7 +233,7 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
 
 def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -> dict:
     from pncli.recorder import Recorder, open_record
-    from pncli.errors import RecordWriteFailed, RunFault
+    from pncli.errors import RunFault
     from pncli.validate import is_disk_full
     exp, ctx, efile, cfg_path = prep.exp, prep.ctx, prep.efile, prep.cfg_path
     opts, rig, cp, geometry = ctx.opts, ctx.rig, ctx.cp, ctx.geometry
@@ -265,7 +265,8 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -
         backend.disconnect()
         _remove_quiet(rec_path)
         lock.abandon()
-        raise RunFault(f"cannot write the record in {run_dir}: {_io_reason(exc)}; nothing was run") from None
+        # nothing ran: an output that cannot be written, like a folder that cannot be (exit 2)
+        raise PncliError(f"cannot write the record in {run_dir}: {_io_reason(exc)}; nothing was run") from None
     if rec.write_failure:
         backend.disconnect()
         try:
@@ -274,7 +275,7 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -
             pass
         _remove_quiet(rec_path)
         lock.abandon()
-        raise RunFault(f"cannot write the record in {run_dir}: {rec.write_failure}; nothing was run")
+        raise PncliError(f"cannot write the record in {run_dir}: {rec.write_failure}; nothing was run")
     controller = PositionController(cp, geometry)
     status, reason = "completed", ""
     wall0 = time.perf_counter()

@@ -102,7 +102,12 @@ def recover_command(log, out):
         click.echo(f"{path} is complete (status {rd.status}); nothing to recover")
         if out is None:
             return
-    target = recover(path, out)
+    try:
+        target = recover(path, out)
+    except OSError as exc:
+        from pncli.errors import RunFault
+        raise RunFault(f"cannot write the recovered record {out or str(path) + ' (in place)'}: "
+                       f"{exc.strerror or exc}; nothing changed (give --out FILE on a disk with room)") from None
     rd2 = open_record(target)
     n = sum(rd2.message_count(t) for t in rd2.topics())
     click.echo(f"recovered {n} messages into {target} (status {rd2.status})")
