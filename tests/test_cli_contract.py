@@ -152,7 +152,8 @@ def test_bad_output_of_record_commands(empty_record, tmp_path, capsys, monkeypat
              ["compare", empty_record, empty_record, "--out", "/dev/null/x"],
              ["export", empty_record, "--out", "/dev/null/x"], ["export", empty_record, "--out", "f"],
              ["logs", "recover", empty_record, "--out", "/dev/null/x.mcap"],
-             ["replay", empty_record, "--save", "/dev/null/x.rrd"], ["replay", empty_record, "--save", "x.txt"]]
+             ["replay", empty_record, "--save", "/dev/null/x.rrd"], ["replay", empty_record, "--save", "x.txt"],
+             ["replay", empty_record, "--connect", "not a url"]]
     before = _tree(empty_record.parent)
     for args in cases:
         code, out, err = run_main(args, capsys)

@@ -372,7 +372,9 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -
     try:
         if status == "completed" and reader is not None:
             # the same messages the analysis read: the figures need no second pass over the file
-            figs = [str(p) for p in exp.figures(reader, run_dir)]
+            with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"):
+                warnings.simplefilter("ignore", RuntimeWarning)
+                figs = [str(p) for p in exp.figures(reader, run_dir)]
         summary["figures"] = figs
         _write_summary(run_dir, summary)
     except OSError as exc:

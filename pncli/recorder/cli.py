@@ -44,6 +44,8 @@ def replay_command(log, spawn, connect, save, speed):
         raise PncliError("replay: use only one of --spawn, --connect, --save")
     if not (speed >= 0 and speed < float("inf")):
         raise PncliError(f"replay: --speed must be a finite number >= 0, got {speed}")
+    if connect is not None and not connect.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+        raise PncliError(f"--connect {connect!r}: not a viewer address; use rerun+http://HOST:PORT/proxy")
     if save is not None:
         from pncli.validate import check_output_file
         check_output_file(save, "--save")   # before rerun opens a sink (and warns at exit)
