@@ -45,7 +45,8 @@ def cli():
       pncli logs                list the runs
 
     \b
-    Exit codes (every command; for `run all` and `sweep` the worst run):
+    Exit codes (every command; `sweep`: its worst point; `run all`: its
+    worst experiment run, a sweep point stopped for safety counting as 1):
       0    completed, every check passed
       1    completed, a check failed
       2    bad input, an unwritable output or a device that cannot be

@@ -276,3 +276,22 @@ def test_no_swallowed_import_error():
     names = {cmd for cmd in c.cli.commands}
     assert {"identify", "logs", "replay", "export", "emulate", "calibrate-sensors"} <= names
     assert "force-estimation" in c.run.commands
+
+
+def test_port_that_does_not_answer(area, capsys):
+    """D: a device that accepts the connection and never answers HELLO: one line, exit 2,
+    no run folder (the connection is made before the folder exists)."""
+    import socket
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    try:
+        port = srv.getsockname()[1]
+        before = _tree(area)
+        code, out, err = run_main(["run", "step-response", "--backend", "serial", "--port",
+                                   f"socket://127.0.0.1:{port}", "--out", "run"], capsys)
+        assert code == 2 and err.startswith("error: ") and len(err.splitlines()) == 1, err
+        assert "no answer" in err
+        assert _tree(area) == before
+    finally:
+        srv.close()
