@@ -218,7 +218,9 @@ def test_experiment_files_are_package_data_one_copy():
     import pncli
     d = experiments_dir()
     assert d.resolve().is_relative_to(Path(pncli.__file__).resolve().parent)
-    assert (ROOT / "experiments").resolve() == d.resolve()   # the top-level folder is a link to it
+    # the clone's top-level folder is a link to the package's copy: one set of files
+    assert (ROOT / "experiments").is_symlink()
+    assert (ROOT / "experiments").resolve() == (ROOT / "pncli" / "data" / "experiments").resolve()
     assert {p.name for p in d.glob("*.toml")} >= {"step-response.toml", "identify.toml", "sweep-kd.toml"}
     text = (ROOT / "pyproject.toml").read_text()
     assert '"data/**/*.toml"' in text
