@@ -37,6 +37,7 @@ def _check_save_path(save) -> Path | None:
     """Refuse an unusable ``--save`` target before anything runs."""
     if save is None:
         return None
+    from pncli.validate import check_output_file
     p = Path(save)
     if p.is_dir():
         raise PncliError(f"--save {p}: is a directory; give a file path (e.g. {p / 'calibration.toml'})")
@@ -44,7 +45,7 @@ def _check_save_path(save) -> Path | None:
         raise PncliError(f"--save {p}: folder {p.parent} does not exist")
     if p.suffix != ".toml":
         raise PncliError(f"--save {p}: the calibration file must end in .toml")
-    return p
+    return check_output_file(p, "--save")   # writable: refused now, not after the whole run
 
 
 def save_from_summary(summary: dict, path: Path, coherence_min: float) -> Path:
@@ -95,7 +96,7 @@ def identify(link, fmin_hz, fmax_hz, save, as_json, **kw):
     if path is not None and summary.get("status") == "completed":
         from pncli.experiments.base import experiments_dir, load_experiment_file
         cfg = Path(kw["config"]) if kw.get("config") else experiments_dir() / "identify.toml"
-        thr = float(load_experiment_file(cfg, Identify.Params, overrides).checks.get("coherence_min", 0.9))
+        thr = float(load_experiment_file(cfg, Identify.Params, overrides, Identify.Checks).checks["coherence_min"])
         summary["calibration"] = str(save_from_summary(summary, path, thr))
         if not as_json:
             click.echo(f"calibration: {summary['calibration']}")

@@ -45,11 +45,24 @@ class FreqParams(DisplayLawParams):
                                  help="the measured |R| is checked against its model up to this frequency")
 
 
+@dataclass(frozen=True)
+class ComplianceFrequencyChecks:
+    """``[checks]`` of compliance-frequency."""
+
+    model_xyz_spread_db: float = param(unit="dB", positive=True, max=60.0,
+                                       help="spread of the x, y, z model curves of |R| (Eq. 13)")
+    measured_vs_model_db: float = param(unit="dB", positive=True, max=60.0,
+                                        help="measured |R| against its model, each axis, up to check_fmax_hz")
+
+
 class ComplianceFrequency(Experiment):
     name = "compliance-frequency"
     title = "Fig. 7: frequency characteristic of R"
     Params = FreqParams
     uses_calibration = True
+    Checks = ComplianceFrequencyChecks
+    serial_ok = False
+    serial_reason = "it pushes with the simulated finger (a person cannot push a multisine)"
 
     def validate(self, ctx) -> None:
         p = self.p
@@ -180,12 +193,12 @@ class ComplianceFrequency(Experiment):
                           "max_abs_err_db_in_band": float(np.max(np.abs(err_db[band])))}
             # Fig. 7's model is a claim about the rig: the measured |R| must follow it
             checks.append(Check(f"{a}.measured_vs_model_db", metrics[a]["max_abs_err_db_in_band"],
-                                self.file.checks.get("measured_vs_model_db", 3.0)))
+                                self.file.checks["measured_vs_model_db"]))
         spread = [np.max(np.abs(20 * np.log10((np.abs(model[a]) / K[i]) / (np.abs(model["x"]) / K[0]))))
                   for i, a in enumerate("xyz")]
         metrics["model_xyz_spread_db"] = float(max(spread))
         checks.append(Check("model_xyz_spread_db", metrics["model_xyz_spread_db"],
-                            self.file.checks.get("model_xyz_spread_db", 3.0)))
+                            self.file.checks["model_xyz_spread_db"]))
         return metrics, checks
 
     def figures(self, reader, out_dir: Path, others=()):

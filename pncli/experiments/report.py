@@ -101,13 +101,13 @@ def report_rows(summaries: list[dict]) -> list[str]:
             verdict = ("pass" if all(c["passed"] for c in s["checks"]) else "FAIL") if s["checks"] \
                 else "reported (not checked)"
             rows.append(f"| Fig. 10 K_d = {m['kd']:g} N/mm: α / β error, force error, displayed stiffness "
-                        f"(loading / hold) | {claim} | {m['alpha_err_deg']:.2f}° / {m['beta_err_deg']:.2f}°, "
-                        f"{m['force_rms_err_pct']:.1f} %, {m['displayed_stiffness_N_per_mm']:.2f} / "
-                        f"{m['hold_stiffness_N_per_mm']:.2f} N/mm | stiffness {m['stiffness_err_pct']:.0f} % "
+                        f"(loading / hold) | {claim} | {_fmt(m.get('alpha_err_deg'), '.2f')}° / {_fmt(m.get('beta_err_deg'), '.2f')}°, "
+                        f"{_fmt(m.get('force_rms_err_pct'), '.1f')} %, {_fmt(m.get('displayed_stiffness_N_per_mm'), '.2f')} / "
+                        f"{_fmt(m.get('hold_stiffness_N_per_mm'), '.2f')} N/mm | stiffness {_fmt(m.get('stiffness_err_pct'), '.0f')} % "
                         f"(loading) | {verdict} |")
         if s["experiment"] == "compliance-frequency" and m:
             rows.append(f"| Fig. 7: x, y, z curves of R coincide (Eq. 13) | \"equivalent except the static gain\" | "
-                        f"model spread {m['model_xyz_spread_db']:.2f} dB; measured vs model ≤ "
+                        f"model spread {_fmt(m.get('model_xyz_spread_db'), '.2f')} dB; measured vs model ≤ "
                         f"{max(v.get('max_abs_err_db_in_band', v['max_abs_err_db']) for k, v in m.items() if isinstance(v, dict)):.1f} dB "
                         "(to the checked frequency) | — | "
                         f"{'pass' if all(c['passed'] for c in s['checks']) else 'FAIL'} |")
@@ -117,8 +117,8 @@ def report_rows(summaries: list[dict]) -> list[str]:
                     continue
                 ok = all(c["passed"] for c in s["checks"] if c["name"].startswith(ax + "."))
                 rows.append(f"| Fig. 8 step response {ax}: RMS deviation from Eq. 1 / steady-state error / "
-                            f"largest cross-coupling | \"almost the same as the model\" | {m['rms_dev_pct']:.2f} / "
-                            f"{m['steady_state_err_pct']:.2f} / {m['max_cross_coupling_pct']:.2f} % of step | — | "
+                            f"largest cross-coupling | \"almost the same as the model\" | {_fmt(m.get('rms_dev_pct'), '.2f')} / "
+                            f"{_fmt(m.get('steady_state_err_pct'), '.2f')} / {_fmt(m.get('max_cross_coupling_pct'), '.2f')} % of step | — | "
                             f"{'pass' if ok else 'FAIL'} (< 5 / 2 / 5 %) |")
     rows += kd_question_rows(summaries)
     return rows
@@ -152,17 +152,47 @@ def run_all(kw: dict, as_json: bool) -> dict:
     later run that estimates forces.  Writes ``report.md`` and ``summary.json``.
     """
     import time
-    from pncli.cli_common import execute_run
-    from pncli.estimation.cli import save_from_summary
     from pncli.experiments.base import experiments_dir
-    from pncli.experiments.registry import RUN_ALL_SWEEPS
-    from pncli.sweep import Grid, parse_grid_arg, resolve_name, run_sweep
+    from pncli.experiments.registry import RUN_ALL_SWEEPS, get_experiment
+    from pncli.sweep import Grid, parse_grid_arg, resolve_name
     from pncli.sweep.grid import load_plan
-    from pncli.experiments.registry import get_experiment
+    from pncli.experiments.runner import RunOptions, prepare_run
+    from pncli.sweep.run import validate_points
+    from pncli.validate import check_output_dir, claim_new_dir, claim_run_dir
     t0 = time.perf_counter()
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    root = Path(kw["out"]) if kw.get("out") else Path("logs") / f"{stamp}-all"
-    root.mkdir(parents=True, exist_ok=True)
+    # every input first: nothing is created on bad input
+    if kw.get("out"):
+        check_output_dir(kw["out"], "--out", force=bool(kw.get("force")))
+    plans = []
+    for plan in RUN_ALL_SWEEPS:
+        exp, grids = load_plan(experiments_dir() / plan)
+        cls = get_experiment(exp)
+        axes = {}
+        for g in grids:
+            n, v = parse_grid_arg(g)
+            axes[resolve_name(n, cls.Params)] = v
+        plans.append((plan, exp, Grid(axes)))
+    for label, name, overrides, uses_cal in RUN_ALL_ORDER:
+        prepare_run(get_experiment(name), RunOptions(
+            experiment=name, config=kw.get("config"), overrides=dict(overrides), backend=kw.get("backend", "sim"),
+            port=kw.get("port"), seed=kw.get("seed", 0), rig=kw.get("rig"), controller=kw.get("controller"),
+            calibration=kw.get("calibration"), sensor_calibration=kw.get("sensor_calibration")), check_out=False)
+    for plan, exp, grid in plans:
+        validate_points(exp, grid, seed=kw.get("seed", 0), calibration=kw.get("calibration"), rig=kw.get("rig"))
+    lock = claim_run_dir(kw["out"], "--out", force=bool(kw.get("force"))) if kw.get("out") else \
+        claim_new_dir(Path("logs"), "all")
+    try:
+        return _run_all_in(lock.folder, stamp, plans, kw, as_json, t0)
+    finally:
+        lock.release()
+
+
+def _run_all_in(root: Path, stamp: str, plans, kw: dict, as_json: bool, t0: float) -> dict:
+    import time
+    from pncli.cli_common import execute_run, exit_code_of, sweep_exit_code, worst_exit_code
+    from pncli.estimation.cli import save_from_summary
+    from pncli.sweep import run_sweep
     cal_path = root / "calibration.toml"
     summaries = []
     for label, name, overrides, uses_cal in RUN_ALL_ORDER:
@@ -175,20 +205,16 @@ def run_all(kw: dict, as_json: bool) -> dict:
         s["label"] = label
         summaries.append(s)
         if name == "identify" and s["status"] == "completed":
-            thr = float(s.get("coherence_threshold", 0.9))
+            # the bar is identify's own coherence check (checks.coherence_min of its file)
+            thr = next(float(c["limit"]) for c in s["checks"] if c["name"] == "coherence_min")
             try:
                 save_from_summary(s, cal_path, thr)
             except Exception as exc:  # noqa: BLE001 - the report says so
                 s.setdefault("notes", []).append(f"calibration not saved: {exc}")
     sweeps = []
-    for plan in RUN_ALL_SWEEPS:
-        exp, grids = load_plan(experiments_dir() / plan)
-        cls = get_experiment(exp)
-        axes = {}
-        for g in grids:
-            n, v = parse_grid_arg(g)
-            axes[resolve_name(n, cls.Params)] = v
-        res = run_sweep(exp, Grid(axes), root / Path(plan).stem, seed=kw.get("seed", 0),
+    for plan, exp, grid in plans:
+        axes = grid.axes
+        res = run_sweep(exp, grid, root / Path(plan).stem, seed=kw.get("seed", 0),
                         calibration=str(cal_path) if cal_path.is_file() else None, rig=kw.get("rig"))
         sweeps.append({"plan": plan, "experiment": exp, "grid": axes, "parquet": str(res.parquet),
                        "figure": str(res.figure) if res.figure else None, "table": res.table})
@@ -216,11 +242,19 @@ def run_all(kw: dict, as_json: bool) -> dict:
         if sw["figure"]:
             lines += [f"![sweep]({_rel(sw['figure'], root)})", ""]
     report = root / "report.md"
-    report.write_text("\n".join(lines) + "\n")
+    from pncli.validate import atomic_write_text
+    atomic_write_text(report, "\n".join(lines) + "\n")
+    # the experiments' runs decide 3 and 130; the sweeps are rows of the report: a point that
+    # stopped for safety (K_d = 1 N/mm pushes beyond the stroke) is reported there and counts
+    # as a failed check (1), an interrupted sweep as 130
+    sweep_codes = [min(sweep_exit_code(sw["table"]), 1) if sweep_exit_code(sw["table"]) != 130 else 130
+                   for sw in sweeps]
+    code = worst_exit_code([exit_code_of(s) for s in summaries] + sweep_codes
+                           + [0 if all(c["passed"] for c in checks) else 1])
     combined = {"experiments": summaries, "checks": checks, "report": str(report), "log": str(root),
-                "wall_s": round(wall, 1),
+                "wall_s": round(wall, 1), "exit_code": code,
                 "sweeps": [{k: v for k, v in sw.items() if k != "table"} for sw in sweeps]}
-    (root / "summary.json").write_text(json.dumps(combined, indent=2, default=str) + "\n")
+    atomic_write_text(root / "summary.json", json.dumps(combined, indent=2, default=str) + "\n")
     return json.loads(json.dumps(combined, default=str))
 
 
