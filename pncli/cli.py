@@ -46,7 +46,7 @@ def cli():
 
     \b
     Exit codes (every command; `sweep`: its worst point; `run all`: its
-    worst experiment run, a sweep point stopped for safety counting as 1):
+    worst experiment run or report check, its sweeps reported rows):
       0    completed, every check passed
       1    completed, a check failed
       2    bad input, an unwritable output or a device that cannot be

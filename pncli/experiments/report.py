@@ -244,11 +244,12 @@ def _run_all_in(root: Path, stamp: str, plans, kw: dict, as_json: bool, t0: floa
     report = root / "report.md"
     from pncli.validate import atomic_write_text
     atomic_write_text(report, "\n".join(lines) + "\n")
-    # the experiments' runs decide 3 and 130; the sweeps are rows of the report: a point that
-    # stopped for safety (K_d = 1 N/mm pushes beyond the stroke) is reported there and counts
-    # as a failed check (1), an interrupted sweep as 130
-    sweep_codes = [min(sweep_exit_code(sw["table"]), 1) if sweep_exit_code(sw["table"]) != 130 else 130
-                   for sw in sweeps]
+    # the experiments' runs and the report's checks decide; the sweeps are reported rows of the
+    # report (a point that stopped for safety, K_d = 1 N/mm beyond the stroke, or a K_d the checks
+    # do not hold for, is data shown there), so they count only when interrupted (130) or when a
+    # point crashed (status "failed": 3)
+    sweep_codes = [130 if sweep_exit_code(sw["table"]) == 130 else
+                   3 if (sw["table"]["status"] == "failed").any() else 0 for sw in sweeps]
     code = worst_exit_code([exit_code_of(s) for s in summaries] + sweep_codes
                            + [0 if all(c["passed"] for c in checks) else 1])
     combined = {"experiments": summaries, "checks": checks, "report": str(report), "log": str(root),
