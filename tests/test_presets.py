@@ -101,3 +101,21 @@ def test_servo_compensation_refuses_an_unidentified_impedance(tmp_path, capsys):
     code, err = _main(["run", "compliance-display", "--rig", str(own), "--out", str(tmp_path / "run")], capsys)
     assert code == 2 and "needs an identified link impedance" in err
     assert not (tmp_path / "run").exists()
+
+
+def test_paper_rig_is_stable_with_a_tenth_of_its_friction(tmp_path):
+    """No divergence that the friction hides (issue 12): the Coulomb friction at a tenth."""
+    import re
+    from pncli.experiments.registry import get_experiment
+    from pncli.experiments.runner import RunOptions, run_experiment
+    text = preset_paths("paper").rig.read_text()
+    text = re.sub(r"^(coulomb_N = \{ value = )[^,]+,", r"\g<1>0.005,", text, flags=re.M)
+    text = re.sub(r"^(coulomb_per_pressure_N_per_Pa = \{ value = )[^,]+,", r"\g<1>0.015e-6,", text, flags=re.M)
+    rig = tmp_path / "tenth.toml"
+    rig.write_text(text)
+    assert load_rig(rig).friction.coulomb_N == 0.005
+    s = run_experiment(get_experiment("step-response"),
+                       RunOptions("step-response", rig=str(rig), controller=str(preset_paths("paper").controller),
+                                  out=tmp_path / "run", progress=False))
+    assert s["status"] == "completed", s["reason"]
+    assert max(m["rms_dev_pct"] for m in s["metrics"].values() if isinstance(m, dict)) < 4.0
