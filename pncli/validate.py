@@ -112,13 +112,8 @@ def check_output_dir(path, what: str = "--out", force: bool = False, resume_mark
     Path
         ``path``; nothing is created.
     """
-    p = Path(path)
-    if str(path).strip() == "":
-        raise PncliError(f"{what}: an empty path; give a folder")
+    p = check_figure_dir(path, what)
     if p.exists():
-        if not p.is_dir():
-            raise PncliError(f"{what} {p}: exists and is not a folder")
-        _writable_dir(p, what, p)
         pid = live_lock_pid(p)
         if pid is not None:
             raise PncliError(f"{what} {p}: in use by a live run (pid {pid}); give another folder")
@@ -127,8 +122,6 @@ def check_output_dir(path, what: str = "--out", force: bool = False, resume_mark
             if resume_marker is None or not (p / resume_marker).exists():
                 raise PncliError(f"{what} {p}: already holds a run ({marker}); give a new folder "
                                  "or --force to replace it")
-        return p
-    _writable_dir(_first_existing(p), what, p)
     return p
 
 

@@ -19,8 +19,6 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -195,18 +193,8 @@ def save_calibration(path, cal: Calibration) -> Path:
     head = ("# pncli link-impedance calibration: Eq. 17, I_mp = K_i (1 + T_2 s)^2 / (s (1 + T_1 s)),\n"
             "# identified by `pncli identify --save` (docs/identify.md). Load with --calibration PATH.\n"
             "# K_i in N/m, T_2 and T_1 in s. The fingerprints tie it to one geometry and controller.\n")
-    text = head + tomli_w.dumps(doc)
-    fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=str(p.parent))
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    from pncli.validate import atomic_write_text
+    atomic_write_text(p, head + tomli_w.dumps(doc))
     return p
 
 

@@ -227,9 +227,8 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     the record is left as complete as the disk allowed.
     """
     prep = prepare_run(exp_cls, opts)
-    exp, ctx, efile, cfg_path = prep.exp, prep.ctx, prep.efile, prep.cfg_path
-    rig, cp, geometry = ctx.rig, ctx.cp, ctx.geometry
-    backend = _make_backend(opts, rig)
+    ctx = prep.ctx
+    backend = _make_backend(opts, ctx.rig)
     try:
         backend.connect()   # a port that cannot be opened or does not answer: exit 2, no folder
     except BaseException as exc:
