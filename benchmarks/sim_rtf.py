@@ -1,8 +1,8 @@
 """Real-time factor of the simulated rig on one core.
 
 RTF = simulated seconds per wall-clock second of :meth:`SimulatedRig.step` (the full
-44-state model at the default ``rig.toml``), JIT compile time excluded (warm-up run
-first).  The duty sequence is that of a closed-loop run (lift from rest, an x step and
+44-state model of a rig preset, ``--rig``, default ``paper``), JIT compile time excluded
+(warm-up run first).  The duty sequence is that of a closed-loop run (lift from rest, an x step and
 a roll step; :func:`pncli.plant.reference.closed_loop_duties`) replayed open loop; a
 pseudo-random sequence (a new duty on every valve every period: more valve edges, so
 more integration segments) is timed too.
@@ -10,15 +10,17 @@ more integration segments) is timed too.
 Also reported: the same replay with the sensors and the ground truth read every tick
 (what ``pncli run`` costs on the plant side); the former fixed-step RK4 integrator on
 the same replay; the wall-time ratio against the tight-tolerance reference integrator
-(:mod:`pncli.plant.reference`) on the first 2 s and the pose error against it; the
+(:mod:`pncli.plant.reference`) on the first 2 s and the pose error against it (on the
+``light`` preset, whose open-loop replay is well conditioned: on ``paper`` the replay drifts
+and the difference measures that, docs/simulator-performance.md); the
 right-hand side run by CPython (``NUMBA_DISABLE_JIT=1``, subprocess) against numba;
 the cold JIT compile time (empty numba cache, subprocess); and the wall time of
 ``pncli run all --json`` in a temporary folder.
 
 Usage::
 
-    python benchmarks/sim_rtf.py [--json] [--seconds N] [--repeats N] [--no-run-all]
-                                 [--no-reference] [--no-python]
+    python benchmarks/sim_rtf.py [--json] [--rig paper|light] [--seconds N] [--repeats N]
+                                 [--no-run-all] [--no-reference] [--no-python]
     python benchmarks/sim_rtf.py --accuracy     # pose error table against the reference
 """
 
@@ -118,11 +120,18 @@ def _run_all() -> dict:
     return out
 
 
+def _preset(name: str):
+    """A preset's rig and its own controller."""
+    from pncli.config.presets import preset_paths
+    from pncli.control.params import load_controller
+    return load_rig(name), load_controller(preset_paths(name).controller)
+
+
 def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, reference: bool = True,
-            python: bool = True) -> dict:
-    rig_params = load_rig()
+            python: bool = True, preset: str = "paper") -> dict:
+    rig_params, cp = _preset(preset)
     T = rig_params.valve.pwm_period_s
-    x0, D, _ = closed_loop_duties(rig_params, seconds)
+    x0, D, _ = closed_loop_duties(rig_params, seconds, cp=cp)
     n = D.shape[0]
     rnd = np.random.default_rng(1).random((n, 6))
     # warm-up: compile (or load the cache) and touch every path once
@@ -141,6 +150,7 @@ def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, refere
     sim_s = n * T
     stats = getattr(rig, "integrator_stats", None)
     res = {
+        "rig": preset,
         "rtf": round(sim_s / min(walls), 1),
         "rtf_median": round(sim_s / float(np.median(walls)), 1),
         "repeats": repeats,
@@ -157,10 +167,11 @@ def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, refere
         "rtf_rk4_2e-4_median": round(sim_s / float(np.median(wk)), 1),
     }
     if reference:
-        m = min(n, int(round(2.0 / T)))
-        w_fast = float(np.median([time_replay(rig_params, D[:m], x0)[0] for _ in range(5)]))
-        Xf = simulate_fast(rig_params, D[:m], x0)
-        Xr, info = integrate_reference(rig_params, D[:m], x0, full_output=True)
+        lrig, lcp = _preset("light")
+        lx0, LD, _ = closed_loop_duties(lrig, 2.0, cp=lcp)
+        w_fast = float(np.median([time_replay(lrig, LD, lx0)[0] for _ in range(5)]))
+        Xf = simulate_fast(lrig, LD, lx0)
+        Xr, info = integrate_reference(lrig, LD, lx0, full_output=True)
         e = pose_errors(Xf, Xr)
         # how many times faster the simulator is than the reference: reference wall / fast wall
         res["reference_speed_ratio"] = round(info["wall_s"] / w_fast, 1)
@@ -203,11 +214,11 @@ def accuracy_table() -> str:
     """Markdown table: pose error of each integrator against the reference, per scenario."""
     from pncli.plant.reference import impact_duties
 
-    rig_params = load_rig()
+    rig_params, cp = _preset("light")   # a well-conditioned replay (see the module docstring)
     T = rig_params.valve.pwm_period_s
     x_rest = SimulatedRig(rig_params, seed=0, initial="vented").x.copy()
-    x2, d2, _ = closed_loop_duties(rig_params, 2.0)
-    x5, d5, _ = closed_loop_duties(rig_params, 5.0)
+    x2, d2, _ = closed_loop_duties(rig_params, 2.0, cp=cp)
+    x5, d5, _ = closed_loop_duties(rig_params, 5.0, cp=cp)
     scenarios = [("closed loop, 2 s", x2, d2), ("closed loop 5 s, first 2 s", x5, d5[:int(round(2.0 / T))]),
                  ("end-stop impacts, 1 s", x_rest, impact_duties()),
                  ("open-loop experiment, 4.5 s", x_rest, _open_loop_duties(T))]
@@ -234,6 +245,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print JSON only")
     ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per repeat")
+    ap.add_argument("--rig", default="paper", choices=("paper", "light"), help="rig preset timed")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--no-run-all", action="store_true", help="skip timing `pncli run all`")
     ap.add_argument("--no-reference", action="store_true", help="skip the reference integrator")
@@ -246,7 +258,7 @@ def main(argv=None) -> None:
         print(accuracy_table())
         return
     res = measure(a.seconds, a.repeats, run_all=not a.no_run_all, reference=not a.no_reference,
-                  python=not a.no_python)
+                  python=not a.no_python, preset=a.rig)
     if a.json:
         print(json.dumps(res))
     else:
