@@ -88,4 +88,6 @@ def report_run(summary: dict, as_json: bool) -> None:
         for f in summary.get("figures", []):
             click.echo(f"figure: {f}")
     if summary.get("status") != "completed":
-        sys.exit(2 if summary.get("status") == "aborted" else 130)
+        sys.exit(summary.get("exit_code") or (2 if summary.get("status") == "aborted" else 130))
+    if any(not c["passed"] for c in summary.get("checks", []) if c["name"].startswith("link.")):
+        sys.exit(1)   # the device did not do what it was asked (commands not applied, ...)

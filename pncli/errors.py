@@ -1,6 +1,6 @@
 """Errors that the CLI turns into a one-line message and exit code 2."""
 
-__all__ = ["PncliError", "ConfigError", "KinematicsError", "RunAborted"]
+__all__ = ["PncliError", "ConfigError", "KinematicsError", "RunAborted", "DeviceFault"]
 
 
 class PncliError(Exception):
@@ -19,3 +19,8 @@ class KinematicsError(PncliError):
 
 class RunAborted(PncliError):
     """A run was stopped for safety (stroke or force limit, link lost); the record is finalised."""
+
+
+class DeviceFault(RunAborted):
+    """The device did not do what it was asked (ARM refused or unconfirmed, watchdog trips
+    beyond the re-arm budget, disarmed mid-run): a safety stop, the record is finalised."""

@@ -73,7 +73,9 @@ def test_lockstep_over_pty_reproduces_sim_backend():
                 np.testing.assert_array_equal(o.pressure_Pa, s.pressure_Pa)
                 a = b.send_action(duties[k])
                 sim.send_action(duties[k])
-                assert a.armed and a.seq == k and np.array_equal(a.duties, duties[k])
+                # the first command goes with ARM: confirmed by STATUS and by the sample that follows
+                assert a.armed == (k > 0) and a.seq == k
+                assert k == 0 or np.array_equal(a.duties, duties[k])
             t = b.timing()
         assert t["frames_lost"] == 0 and t["frames_corrupt"] == 0 and t["deadline_misses"] == 0
         assert emu.device.state == DeviceState.DISARMED        # disconnect vented the rig
@@ -147,7 +149,7 @@ def test_realtime_deadline_misses_follow_dropped_commands():
 def test_stall_raises_link_lost_within_three_periods_and_device_goes_safe():
     plan = FaultPlan(events=(FaultEvent(40, "stall", 30),))
     with emulator("realtime", plan=plan) as emu:
-        b = SerialBackend(emu.transport.url)
+        b = SerialBackend(emu.transport.url, max_reconnects=0)    # the raw loss, no reconnection
         b.connect()
         t_last = None
         with pytest.raises(LinkLost, match="no valid sample") as e:
@@ -176,7 +178,7 @@ def test_stall_raises_link_lost_within_three_periods_and_device_goes_safe():
 
 def test_watchdog_trip_is_reported_and_rearm_recovers():
     with emulator("realtime") as emu:
-        with SerialBackend(emu.transport.url) as b:
+        with SerialBackend(emu.transport.url, auto_rearm=False) as b:
             _run(b, 5)
             time.sleep(6 * T)                 # the host stops answering: watchdog trips
             o = b.get_observation()

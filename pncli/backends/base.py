@@ -97,6 +97,18 @@ class Backend(abc.ABC):
     def send_action(self, duties: np.ndarray) -> AppliedCommand:
         """Queue 6 duty ratios in [0, 1] for the next tick; return what will be applied."""
 
+    def arm(self) -> SensorSample:
+        """Arm the device and return the first sample of the armed run.
+
+        A simulated rig is armed from the start (its first sample); a hardware backend
+        returns only once the device has confirmed ARM and applied a command.
+        """
+        return self.get_observation()
+
+    def pop_events(self) -> list[tuple[int, str]]:
+        """Device events since the last call, ``(seq, text)`` (arming, trips, reconnections)."""
+        return []
+
     def ground_truth(self) -> dict | None:  # pragma: no cover - default
         """The simulator's truth at the last sample (record/evaluation only); None on hardware."""
         return None

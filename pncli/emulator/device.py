@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from pncli.backends.serial.calibration import Calibration
-from pncli.backends.serial.codec import DecodeError
+from pncli.backends.serial.codec import BadLength, DecodeError
 from pncli.backends.serial.messages import (
     DUTY_FULL_SCALE, NO_SEQ, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault,
-    FaultFlag, Hello, HelloAck, HelloAckFlag, Message, Sample, Status, StatusCode,
+    FaultFlag, Hello, HelloAck, HelloAckFlag, Message, MsgType, Sample, Status, StatusCode,
 )
 from pncli.plant.params import RigParams
 from pncli.plant.rig import SimulatedRig, warm_up
@@ -171,10 +171,16 @@ class DeviceModel:
         return Status(seq=req.seq, request_type=int(req.TYPE), code=int(code), state=int(self.state),
                       faults=int(self.latched), rx_corrupt=self.counters["rx_corrupt"])
 
-    def receive_error(self, err: DecodeError) -> None:
-        """A corrupt frame arrived: counted, flagged in the next SAMPLE."""
+    def receive_error(self, err: DecodeError) -> list[Message]:
+        """A rejected frame arrived: counted, flagged in the next SAMPLE; nothing is answered,
+        except a CRC-valid HELLO of another length (a host of another protocol version),
+        which gets the HELLO_ACK (so that host can name both versions) and disables ARM."""
+        if isinstance(err, BadLength) and err.msg_type == MsgType.HELLO and len(err.payload) >= 11:
+            self.handshake_ok = False
+            return [self.hello_ack(int.from_bytes(err.payload[1:5], "little"))]
         self.counters["rx_corrupt"] += 1
         self._transient |= FaultFlag.RX_CORRUPT
+        return []
 
     def receive(self, msg: Message) -> list[Message]:
         """Handle one decoded host message; return the replies to send."""
@@ -199,12 +205,25 @@ class DeviceModel:
                 self._missed = 0
             return [self._status(msg, StatusCode.OK)]
         if isinstance(msg, Disarm):
-            self.state = DeviceState.DISARMED
-            self.active = np.zeros(6)
-            self._pending = None
-            self.latched = FaultFlag.NONE
+            self._disarm()
             return [self._status(msg, StatusCode.OK)]
         return [self._status(msg, StatusCode.UNEXPECTED)]
+
+    def _disarm(self) -> None:
+        self.state = DeviceState.DISARMED
+        self.active = np.zeros(6)
+        self._pending = None
+        self.latched = FaultFlag.NONE
+
+    def refuse(self, req: Message, code: StatusCode) -> Status:
+        """A STATUS refusing ``req`` with ``code`` (fault injection: a device that will not arm)."""
+        return self._status(req, code)
+
+    def host_disconnected(self) -> None:
+        """The host closed the port (pty hang-up, TCP close; DTR drop on USB CDC): DISARM,
+        and a new host must send a matching HELLO before it can arm."""
+        self._disarm()
+        self.handshake_ok = False
 
     def _command(self, c: Command) -> None:
         if self.state != DeviceState.ARMED:

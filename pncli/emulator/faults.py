@@ -19,8 +19,12 @@ A :class:`FaultPlan` (from a TOML file or built in code) says which faults to in
   (firmware reset: DISARMED, tick counter back to 0, new boot id) and ``close`` (the
   port is closed: the pty disappears, a TCP client is disconnected);
 - ``[rx_rates] drop_command``: probability that a received COMMAND is lost;
+- ``[drop_first]``: message name -> N, the first N frames of that message are lost, in
+  whichever direction it travels (``ARM = 1``: the host's first ARM never arrives;
+  ``STATUS = 2``: the device's first two STATUS answers are lost);
 - ``[device] protocol_version`` / ``schema_hash``: what the device announces (a wrong
-  value makes the host refuse it).
+  value makes the host refuse it); ``refuse_arm``: a StatusCode name (``"NO_HANDSHAKE"``,
+  ``"BAD_STATE"``) the device answers every ARM with, without arming.
 
 Byte faults never touch the 0x00 delimiters, so each one corrupts exactly one frame.
 Every fault is appended to :attr:`FaultInjector.log` as a :class:`FaultRecord`.
@@ -79,8 +83,21 @@ class FaultPlan:
     drop_command: float = 0.0
     protocol_version: int | None = None
     schema_hash: int | None = None
+    drop_first: dict = field(default_factory=dict)
+    refuse_arm: str | None = None
 
     def __post_init__(self):
+        from pncli.backends.serial.messages import MsgType, StatusCode
+        for k, v in self.drop_first.items():
+            if k not in MsgType.__members__:
+                raise ConfigError(f"fault plan: drop_first: unknown message '{k}' "
+                                  f"(known: {', '.join(MsgType.__members__)})")
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ConfigError(f"fault plan: drop_first.{k} = {v!r} is not a count >= 0")
+        if self.refuse_arm is not None and (self.refuse_arm not in StatusCode.__members__
+                                            or self.refuse_arm == "OK"):
+            raise ConfigError(f"fault plan: refuse_arm = {self.refuse_arm!r}; allowed: "
+                              + ", ".join(n for n in StatusCode.__members__ if n != "OK"))
         bad = set(self.rates) - set(FRAME_FAULTS)
         if bad:
             raise ConfigError(f"fault plan: unknown rate '{sorted(bad)[0]}' (known: {', '.join(FRAME_FAULTS)})")
@@ -102,7 +119,7 @@ class FaultPlan:
     @classmethod
     def from_dict(cls, doc: dict, where: str = "fault plan") -> "FaultPlan":
         """Build a plan from the TOML layout (see the module docstring)."""
-        known = {"seed", "start_tick", "rates", "events", "rx_rates", "device"}
+        known = {"seed", "start_tick", "rates", "events", "rx_rates", "device", "drop_first"}
         bad = set(doc) - known
         if bad:
             raise ConfigError(f"{where}: unknown key '{sorted(bad)[0]}'")
@@ -117,13 +134,15 @@ class FaultPlan:
             if set(rx) - {"drop_command"}:
                 raise ConfigError(f"{where}: unknown rx_rates key '{sorted(set(rx) - {'drop_command'})[0]}'")
             dev = dict(doc.get("device", {}))
-            if set(dev) - {"protocol_version", "schema_hash"}:
-                raise ConfigError(f"{where}: unknown device key '{sorted(set(dev))[0]}'")
+            if set(dev) - {"protocol_version", "schema_hash", "refuse_arm"}:
+                raise ConfigError(f"{where}: unknown device key "
+                                  f"'{sorted(set(dev) - {'protocol_version', 'schema_hash', 'refuse_arm'})[0]}'")
             return cls(seed=int(doc.get("seed", 0)), start_tick=int(doc.get("start_tick", 0)),
                        rates={k: float(v) for k, v in dict(doc.get("rates", {})).items()},
                        events=tuple(sorted(events, key=lambda e: e.tick)),
                        drop_command=float(rx.get("drop_command", 0.0)),
-                       protocol_version=dev.get("protocol_version"), schema_hash=dev.get("schema_hash"))
+                       protocol_version=dev.get("protocol_version"), schema_hash=dev.get("schema_hash"),
+                       drop_first=dict(doc.get("drop_first", {})), refuse_arm=dev.get("refuse_arm"))
         except ConfigError as e:
             if str(e).startswith(where):
                 raise
@@ -177,6 +196,7 @@ class FaultInjector:
         self._events: dict[int, list[FaultEvent]] = {}
         for e in self.plan.events:
             self._events.setdefault(e.tick, []).append(e)
+        self._drop_left = dict(self.plan.drop_first)
         self._cum = []
         acc = 0.0
         for kind in FRAME_FAULTS:
@@ -212,6 +232,19 @@ class FaultInjector:
             self.record(tick, "drop_command", seq)
             return True
         return False
+
+    def drop_first(self, msg, tick: int) -> bool:
+        """Whether to lose ``msg`` (one of the first N of its type, ``[drop_first]``; logged)."""
+        if not self._drop_left or not hasattr(msg, "TYPE"):
+            return False
+        name = type(msg).TYPE.name
+        left = self._drop_left.get(name, 0)
+        if left <= 0:
+            return False
+        self._drop_left[name] = left - 1
+        self.record(tick, f"drop_{name.lower()}", msg.seq if name in ("SAMPLE", "COMMAND") else None,
+                    f"request {msg.seq}" if name not in ("SAMPLE", "COMMAND") else "")
+        return True
 
     def _pick(self) -> str | None:
         if not self._cum or self._cum[-1][0] <= 0.0:

@@ -13,11 +13,14 @@ Two clocks:
     flagged (OVERRUN); a lagging loop catches up tick by tick (the physics never skips).
 ``lockstep``
     No wall clock: simulated time advances one tick per received COMMAND answering the
-    current SAMPLE (``seq == k``); HELLO re-sends the current SAMPLE.  Deterministic:
+    current SAMPLE (``seq == k``); HELLO, and a COMMAND answering the previous SAMPLE
+    again (``seq == k - 1``, the host's retransmission), re-send the current SAMPLE.  Deterministic:
     the sensor stream equals :class:`~pncli.backends.sim.SimBackend` with the same seed.
 
 Fault injection (:class:`~pncli.emulator.faults.FaultInjector`) acts on the SAMPLE
-frames written and on the COMMANDs received; every fault is logged.
+frames written, on the COMMANDs received, on the first frames of a given type either way
+(``[drop_first]``) and on ARM (``refuse_arm``); every fault is logged.  When the host
+closes the port the device disarms (vents), in both modes.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import time
 import numpy as np
 
 from pncli.backends.serial.codec import DecodeError, StreamDecoder, encode
-from pncli.backends.serial.messages import Command, DeviceState, Sample
+from pncli.backends.serial.messages import Arm, Command, DeviceState, Sample, StatusCode
 from pncli.backends.serial.stats import LatencyRecorder
 from pncli.emulator.device import DeviceModel
 from pncli.emulator.faults import FRAME_FAULTS, FaultInjector, FaultPlan
@@ -94,7 +97,7 @@ class Emulator:
         self.round_trip = LatencyRecorder()
         self.tick_lateness = LatencyRecorder()
         self.counters = dict(late_ticks=0, overrun_ticks=0, commands_late=0, commands_missing=0,
-                             samples_written=0, samples_stalled=0)
+                             samples_written=0, samples_stalled=0, samples_resent=0, host_disconnects=0)
         self.stopped_reason = ""
         self.error: BaseException | None = None
 
@@ -162,7 +165,7 @@ class Emulator:
                     wait = t_adv - now
                     if dev.pending_seq == dev.k:
                         wait = min(wait, self._t_answer + self.advance_delay_s - now)
-                if tr.wait_readable(min(wait, 0.05)):
+                if tr.wait_readable(min(wait, 0.05)) or tr.hangup_pending:
                     self._pump(now)
                 if self._stop.is_set():
                     return
@@ -189,7 +192,7 @@ class Emulator:
         if not self._tick(time.perf_counter()):
             return
         while not self._stop.is_set():
-            if tr.wait_readable(0.05):
+            if tr.wait_readable(0.05) or tr.hangup_pending:
                 self._pump(time.perf_counter())
 
     # -- one tick --------------------------------------------------------------------------------
@@ -230,7 +233,7 @@ class Emulator:
                     self._sent_at.pop(next(iter(self._sent_at)))
                 self.counters["samples_written"] += 1
             else:
-                if g < self._stall_until:
+                if g < self._stall_until or self.injector.drop_first(msg, g):
                     continue
                 data = encode(msg)
             self.transport.write(data)
@@ -239,16 +242,22 @@ class Emulator:
     # -- host bytes ------------------------------------------------------------------------------
     def _pump(self, now: float) -> None:
         data = self.transport.read()
+        if self.transport.take_hangup():
+            self._host_gone()
         if not data:
             return
         t_rx = time.perf_counter()
         dev = self.device
+        inj = self.injector
         for item in self.decoder.feed(data):
             if isinstance(item, DecodeError):
-                dev.receive_error(item)
+                for r in dev.receive_error(item):
+                    self.transport.write(encode(r))
+                continue
+            if inj.drop_first(item, self.tick_index):
                 continue
             if isinstance(item, Command):
-                if self.injector.drop_command(self.tick_index, item.seq):
+                if inj.drop_command(self.tick_index, item.seq):
                     continue
                 t0 = self._sent_at.get(item.seq)
                 if t0 is not None:
@@ -257,14 +266,31 @@ class Emulator:
                     self.counters["commands_late"] += 1
                 elif item.seq == dev.k:
                     self._t_answer = t_rx
-            replies = dev.receive(item)
+            if isinstance(item, Arm) and inj.plan.refuse_arm:
+                replies = [dev.refuse(item, StatusCode[inj.plan.refuse_arm])]
+            else:
+                replies = dev.receive(item)
+            if self.mode == "lockstep" and isinstance(item, Command) and item.seq == dev.k - 1 \
+                    and dev.last_sample is not None:
+                # section 7.4: the host sent its last answer again, so it missed SAMPLE k: resend it
+                replies.append(dev.last_sample)
+                self.counters["samples_resent"] += 1
             if self.tick_index >= self._stall_until:
                 for r in replies:
-                    self.transport.write(encode(r))
+                    if not inj.drop_first(r, self.tick_index):
+                        self.transport.write(encode(r))
             if self.mode == "lockstep" and isinstance(item, Command) and item.seq == dev.k:
                 dev.advance()
                 if not self._tick(t_rx):
                     raise TransportClosed(self.transport.url)
+
+    def _host_gone(self) -> None:
+        """The host closed the port: disarm (vent) as DISARM would, and forget the handshake."""
+        was = DeviceState(self.device.state).name
+        self.device.host_disconnected()
+        self.counters["host_disconnects"] += 1
+        if self.log is not None:
+            self.log(f"host disconnected at tick {self.device.k}: device {was} -> DISARMED (vented)")
 
     # -- report ---------------------------------------------------------------------------------
     def stats(self) -> dict:

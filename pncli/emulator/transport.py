@@ -2,7 +2,9 @@
 
 Both behave like a UART seen from the device: writes never block (bytes that cannot be
 queued are dropped and counted, as a real UART drops what nobody reads), reads return
-whatever has arrived.  The host opens :attr:`Transport.url` with pyserial.
+whatever has arrived.  The host opens :attr:`Transport.url` with pyserial.  Both tell
+when the host goes away (:meth:`Transport.take_hangup`: a pty hang-up, a TCP close), as
+a USB CDC device sees DTR drop; the emulator then disarms (docs/protocol.md section 6).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import errno
 import os
 import select
 import socket
+import time
 import tty
 
 __all__ = ["Transport", "TransportClosed", "PtyTransport", "TcpTransport", "parse_host_port"]
@@ -30,6 +33,8 @@ class Transport(abc.ABC):
         What the host passes to ``serial_for_url`` (a pty path or ``socket://h:p``).
     tx_bytes, tx_dropped, rx_bytes : int
         Bytes written, dropped (no room / no peer), read.
+    hangups : int
+        Times a connected host went away.
     """
 
     url: str = ""
@@ -38,7 +43,21 @@ class Transport(abc.ABC):
         self.tx_bytes = 0
         self.tx_dropped = 0
         self.rx_bytes = 0
+        self.hangups = 0
+        self._hangups_taken = 0
         self.closed = False
+
+    @property
+    def hangup_pending(self) -> bool:
+        """A host went away and :meth:`take_hangup` has not been called since."""
+        return self.hangups != self._hangups_taken
+
+    def take_hangup(self) -> bool:
+        """True once per host that went away since the last call."""
+        if self.hangups != self._hangups_taken:
+            self._hangups_taken = self.hangups
+            return True
+        return False
 
     @abc.abstractmethod
     def wait_readable(self, timeout: float) -> bool:
@@ -61,7 +80,8 @@ class Transport(abc.ABC):
         self.close()
 
     def stats(self) -> dict:
-        return {"tx_bytes": self.tx_bytes, "tx_dropped": self.tx_dropped, "rx_bytes": self.rx_bytes}
+        return {"tx_bytes": self.tx_bytes, "tx_dropped": self.tx_dropped, "rx_bytes": self.rx_bytes,
+                "hangups": self.hangups}
 
     def __enter__(self):
         return self
@@ -74,16 +94,23 @@ class Transport(abc.ABC):
 class PtyTransport(Transport):
     """A pseudo-terminal: the emulator holds the master, the host opens the slave path.
 
-    The slave is put in raw mode at once (no echo, no line discipline) and kept open
-    by the emulator too, so the master never sees a hang-up between host sessions.
+    The slave is put in raw mode at once (no echo, no line discipline; the setting
+    stays with the pty) and closed again, so that the master sees a hang-up
+    (``POLLHUP``) whenever no host has the slave open: that is how the emulator knows
+    its host went away.  Bytes written meanwhile wait in the pty (the host flushes them
+    when it connects) or are dropped when it is full.
     """
 
     def __init__(self):
         super().__init__()
-        self.master, self._slave = os.openpty()
-        tty.setraw(self._slave)
+        self.master, slave = os.openpty()
+        tty.setraw(slave)
+        self.url = os.ttyname(slave)
+        os.close(slave)
         os.set_blocking(self.master, False)
-        self.url = os.ttyname(self._slave)
+        self._poll = select.poll()
+        self._poll.register(self.master, select.POLLIN | select.POLLHUP)
+        self._peer = False
 
     def fileno(self) -> int:
         return self.master
@@ -91,8 +118,19 @@ class PtyTransport(Transport):
     def wait_readable(self, timeout: float) -> bool:
         if self.closed:
             raise TransportClosed(self.url)
-        r, _, _ = select.select([self.master], [], [], max(0.0, timeout))
-        return bool(r)
+        ev = self._poll.poll(max(0.0, timeout) * 1e3)
+        mask = ev[0][1] if ev else 0
+        if mask & select.POLLIN:
+            self._peer = True
+            return True
+        if mask & select.POLLHUP:
+            if self._peer:
+                self._peer = False
+                self.hangups += 1
+            time.sleep(max(0.0, timeout))   # no host: a hang-up is reported at once, wait anyway
+            return False
+        self._peer = True                   # a host has the slave open (no hang-up)
+        return False
 
     def read(self) -> bytes:
         if self.closed:
@@ -125,11 +163,10 @@ class PtyTransport(Transport):
         if self.closed:
             return
         self.closed = True
-        for fd in (self.master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        try:
+            os.close(self.master)
+        except OSError:
+            pass
 
 
 def parse_host_port(text: str) -> tuple[str, int]:
@@ -227,6 +264,7 @@ class TcpTransport(Transport):
             except OSError:
                 pass
             self._cli = None
+            self.hangups += 1
 
     def close(self) -> None:
         if self.closed:

@@ -27,7 +27,9 @@ from pncli.control.params import ControllerParams, load_controller, default_cont
 from pncli.control.position import PositionController
 from pncli.errors import PncliError, RunAborted
 from pncli.experiments.base import experiments_dir, load_experiment_file
+from pncli.experiments.link import link_checks
 from pncli.experiments.session import Session
+from pncli.experiments.signals import interrupt_reason, terminate_as_interrupt
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant.params import load_rig, default_rig_path
 
@@ -116,7 +118,13 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     """Run one experiment under the run contract; return its summary dict.
 
     ``progress_factory(total_ticks) -> context manager with .update(n)`` shows progress.
+    SIGTERM and SIGHUP stop the run as Ctrl-C does (:mod:`pncli.experiments.signals`).
     """
+    with terminate_as_interrupt() as term:
+        return _run_experiment(exp_cls, opts, progress_factory, term)
+
+
+def _run_experiment(exp_cls, opts: RunOptions, progress_factory, term) -> dict:
     if opts.backend not in ("sim", "serial"):
         raise PncliError(f"unknown backend {opts.backend!r}; allowed: sim, serial")
     cfg_path = Path(opts.config) if opts.config else experiments_dir() / f"{exp_cls.name}.toml"
@@ -164,7 +172,7 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     rec_path = run_dir / "record.mcap"
     rec = Recorder(rec_path, meta, attachments, centre_height_m=geometry.centre_height_m)
     controller = PositionController(cp, geometry)
-    status, reason = "completed", ""
+    status, reason, exit_code = "completed", "", 0
     wall0 = time.perf_counter()
     total = exp.total_ticks() if hasattr(exp, "total_ticks") else 0
     bar = progress_factory(total) if (progress_factory and opts.progress) else None
@@ -181,14 +189,14 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
                 backend.send_action(SAFE_DUTIES)
             except Exception:  # noqa: BLE001 - venting is best effort on a dead link
                 pass
-    except RunAborted as exc:
-        status, reason = "aborted", str(exc)
+    except RunAborted as exc:           # a safety stop (stroke, device fault)
+        status, reason, exit_code = "aborted", str(exc), 3
     except LinkLost as exc:
-        status, reason = "aborted", f"link lost: {exc}"
-    except KeyboardInterrupt:
-        status, reason = "interrupted", "interrupted by the user (Ctrl-C)"
+        status, reason, exit_code = "aborted", f"link lost: {exc}", 3
+    except KeyboardInterrupt as exc:    # Ctrl-C, SIGTERM, SIGHUP
+        status, reason, exit_code = "interrupted", interrupt_reason(exc), 130
     except PncliError as exc:
-        status, reason = "aborted", str(exc)
+        status, reason, exit_code = "aborted", str(exc), 2
     except Exception as exc:  # a bug: still finalise the record, then re-raise
         rec.event(0.0, f"aborted: {type(exc).__name__}: {exc}")
         rec.finish({"experiment": exp_cls.name, "backend": opts.backend}, status="aborted",
@@ -199,6 +207,7 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
                                  "metrics": {}, "checks": []})
         raise
     finally:
+        term.hold()                     # a later signal must not cut the record short
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
@@ -212,7 +221,11 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
         metrics, checks = exp.analyse(reader) if status == "completed" else ({}, [])
     except Exception as exc:  # noqa: BLE001
         if status == "completed":
-            status, reason = "aborted", f"analysis failed: {type(exc).__name__}: {exc}"
+            status, reason, exit_code = "aborted", f"analysis failed: {type(exc).__name__}: {exc}", 2
+    link = backend.link_metrics() if hasattr(backend, "link_metrics") else None
+    if link is not None and status == "completed":
+        metrics = dict(metrics, link=link)
+        checks = list(checks) + link_checks(link, efile.checks)
     summary = {
         "experiment": exp_cls.name,
         "backend": opts.backend,
@@ -223,6 +236,7 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
         "checks": [c.to_dict() for c in checks],
         "status": status,
         "reason": reason,
+        "exit_code": exit_code,
         "seed": opts.seed,
         "start_utc": started.isoformat(timespec="seconds"),
         "wall_s": round(wall, 3),
@@ -235,6 +249,8 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
             summary["timing"] = backend.timing()
         except Exception:  # noqa: BLE001
             pass
+    if link is not None:
+        summary["link"] = link
     summary.update(ctx.notes)
     rec.finish(json.loads(json.dumps(summary, default=_json_default)), status=status, reason=reason)
     figs = []

@@ -67,7 +67,8 @@ class Session:
         self.stroke_guard_m = stroke_guard_m
         self.sample: SensorSample | None = None
         self.t0_s: float | None = None
-        self.ticks = 0
+        self.seq0: int | None = None
+        self.exchanges = 0            # samples answered (fewer than ticks if frames were lost)
         self.estimator = None         # object with .step(sample, out) -> dict for /estimate
         self.f_m_source = None        # callable() -> f_m for Eq. 11, or None
         self.on_tick: Callable | None = None
@@ -76,20 +77,38 @@ class Session:
 
     @property
     def t_s(self) -> float:
-        """Time since the session's first sample, s."""
+        """Time since the session's first sample, s (device ticks times the period)."""
         return 0.0 if self.sample is None else self.sample.t_s - self.t0_s
 
     def first(self) -> SensorSample:
-        self.sample = self.backend.get_observation()
-        self.t0_s = self.sample.t_s
+        """Arm the backend (the device confirms ARM) and take the session's first sample."""
+        self.sample = self.backend.arm()
+        self.t0_s, self.seq0 = self.sample.t_s, self.sample.seq
+        self._events()
         return self.sample
 
-    def run(self, n_ticks: int, ref: Callable[[float], np.ndarray]) -> None:
-        """Advance ``n_ticks`` ticks with ``H_r = ref(t)`` (t since the session start, s)."""
+    @property
+    def ticks(self) -> int:
+        """Device ticks since the session's first sample."""
+        return 0 if self.sample is None else self.sample.seq - self.seq0
+
+    def _events(self) -> None:
+        """Write the backend's device events (trips, re-arms, reconnections) on ``/events``."""
+        for _seq, text in self.backend.pop_events():
+            self.rec.event(self.t_s, text)
+
+    def _ticks(self, n_ticks: int):
+        """Samples until ``n_ticks`` device ticks have passed: the length is simulated time,
+        whatever frames were lost on the way (one tick per sample on the simulator)."""
         if self.sample is None:
             self.first()
-        for _ in range(n_ticks):
-            s = self.sample
+        end = self.sample.seq + int(n_ticks)
+        while self.sample.seq < end:
+            yield self.sample
+
+    def run(self, n_ticks: int, ref: Callable[[float], np.ndarray]) -> None:
+        """Advance ``n_ticks`` device ticks with ``H_r = ref(t)`` (t since the session start, s)."""
+        for s in self._ticks(n_ticks):
             t = s.t_s - self.t0_s
             if not np.all(np.isfinite(s.rod_m)) or not np.all(np.isfinite(s.pressure_Pa)):
                 raise RunAborted(f"non-finite sensor reading at t = {t:.2f} s: valves vented")
@@ -110,21 +129,20 @@ class Session:
             self._advance()
 
     def run_duties(self, n_ticks: int, duties: Callable[[float], np.ndarray]) -> None:
-        """Open loop: advance ``n_ticks`` ticks applying ``duties(t)`` (no controller)."""
-        if self.sample is None:
-            self.first()
-        for _ in range(n_ticks):
-            s = self.sample
+        """Open loop: advance ``n_ticks`` device ticks applying ``duties(t)`` (no controller)."""
+        for s in self._ticks(n_ticks):
             t = s.t_s - self.t0_s
             applied = self.backend.send_action(np.asarray(duties(t), float))
             self._log_tick(s, t, applied)
             self._advance()
 
     def _advance(self) -> None:
-        self.ticks += 1
-        if self.progress is not None:
-            self.progress(1)
+        self.exchanges += 1
+        prev = self.sample.seq
         self.sample = self.backend.get_observation()
+        if self.progress is not None:
+            self.progress(max(1, self.sample.seq - prev))
+        self._events()
 
     def _log_tick(self, s: SensorSample, t: float, applied, h_ref=None, out=None) -> None:
         """Record, in one call, what the device measured and was sent, the controller's

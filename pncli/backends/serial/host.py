@@ -7,10 +7,17 @@ and returns the *newest* SAMPLE (older queued ones are dropped and counted);
 clock (docs/protocol.md): sample ``k`` is taken at ``k * period``, the command answering
 it is applied from tick ``k + 1``.
 
-Safety: :meth:`connect` handshakes and leaves the device DISARMED (vented); the first
-:meth:`send_action` arms it (ARM and COMMAND in one write, so the watchdog never sees an
-armed device without a command).  If the device watchdog trips (SAFE), commands are
-ignored until :meth:`rearm`.  :meth:`disconnect` sends DISARM (vents every valve).
+Safety (docs/protocol.md section 8): :meth:`connect` handshakes and leaves the device
+DISARMED (vented).  :meth:`arm` answers samples with zero duties, ARM in the same write
+as each COMMAND, until the device has confirmed ARM twice over: a STATUS OK and a SAMPLE
+whose ``state`` is ARMED and whose ``applied_seq`` is the command just sent.  From then on
+every SAMPLE is checked: a device that leaves ARMED (watchdog trip: SAFE) is an event
+(:meth:`pop_events`) and is re-armed (DISARM confirmed, then ARM with the next command,
+at most ``max_rearms`` times) or stops the run with :class:`~pncli.errors.DeviceFault`.
+A lost link (no sample for 3 periods, a port error) is reconnected (``max_reconnects``
+times, each within ``reconnect_s``; same boot only) and re-armed; a lock-step device is
+sent the last COMMAND again after ``retry_s`` without a sample.  :meth:`disconnect` sends
+DISARM (retried) on every exit path while the port is open.
 """
 
 from __future__ import annotations
@@ -28,15 +35,20 @@ from pncli.backends.serial.calibration import Calibration, load_calibration
 from pncli.backends.serial.codec import BadLength, DecodeError, StreamDecoder, encode
 from pncli.backends.serial.messages import (
     DUTY_FULL_SCALE, NO_SEQ, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault,
-    Hello, HelloAck, HelloAckFlag, MsgType, Sample, Status, StatusCode,
+    FaultFlag, Hello, HelloAck, HelloAckFlag, MsgType, Sample, Status, StatusCode,
 )
 from pncli.backends.serial.port import DEFAULT_BAUDRATE, open_port
 from pncli.backends.serial.stats import LatencyRecorder
-from pncli.errors import PncliError
+from pncli.errors import DeviceFault, PncliError
 
 __all__ = ["SerialBackend", "open_serial_backend"]
 
+#: HELLO is resent this often while connecting (a device may still be booting) ...
 _HELLO_RESEND_S = 0.2
+#: ... and DISARM / ARM requests, HELLO while reconnecting, and a lock-step COMMAND this often.
+_RETRY_S = 0.05
+#: DISARM on the way out is retried for at most this long.
+_DISARM_ON_EXIT_S = 0.5
 _VERSION_HASH = struct.Struct("<HI")
 
 
@@ -53,32 +65,49 @@ class SerialBackend(Backend):
         :func:`~pncli.backends.serial.calibration.load_calibration`.  Default: the
         nominal calibration announced by the device in HELLO_ACK.
     timeout_s : float
-        Bound of :meth:`connect` (open, handshake, DISARM) and of every request.
+        Bound of :meth:`connect` (open, handshake, DISARM), of every request, and of
+        arming (ARM retried with every command until confirmed).
     baudrate : int
         UART rate (ignored by USB CDC, pty and TCP).
     arm_on_command : bool
-        Arm the device with the first :meth:`send_action` (default).  ``False`` keeps
-        it DISARMED: commands are sent (they clock a lock-step emulator) but ignored.
+        Arm the device with the first :meth:`send_action` if :meth:`arm` was not called
+        (default).  ``False`` keeps it DISARMED: commands are sent (they clock a
+        lock-step emulator) but ignored.
     link_timeout_periods : float
         Link lost after this many sample periods without a valid SAMPLE (a lock-step
         device, which has no wall clock, gets ``timeout_s`` instead).
     low_latency : bool
         Try the driver's low-latency mode.
+    max_rearms : int
+        Watchdog trips (SAFE) the host recovers from by re-arming (section 8.6) once
+        armed; one more stops the run (:class:`~pncli.errors.DeviceFault`).
+    auto_rearm : bool
+        Re-arm by itself after a trip (default).  ``False``: the caller sees the SAFE
+        samples and calls :meth:`rearm`.
+    max_reconnects : int
+        Link losses the host recovers from by reconnecting once armed (same boot only).
+    reconnect_s : float
+        Bound of one reconnection (reopen the port, handshake, DISARM).
+    retry_s : float
+        Resend interval of DISARM/ARM requests, of HELLO while reconnecting, and of the
+        last COMMAND when a lock-step device sent no sample.
 
     Notes
     -----
     Errors while connecting (no such port, busy, no answer, other protocol version or
     schema) raise :class:`~pncli.errors.PncliError` ``"<port>: <problem>"`` within
-    ``timeout_s``.  Losing the device afterwards raises
-    :class:`~pncli.backends.base.LinkLost` with a one-line reason;
-    :meth:`reconnect` goes through the handshake again.
+    ``timeout_s``.  Losing the device afterwards (beyond the reconnection budget, or a
+    reboot) raises :class:`~pncli.backends.base.LinkLost` with a one-line reason; a
+    device that does not arm or keeps tripping raises :class:`~pncli.errors.DeviceFault`.
     """
 
     name = "serial"
 
     def __init__(self, port: str, calibration: Calibration | str | Path | None = None, timeout_s: float = 2.0,
                  *, baudrate: int = DEFAULT_BAUDRATE, arm_on_command: bool = True,
-                 link_timeout_periods: float = 3, low_latency: bool = True):
+                 link_timeout_periods: float = 3, low_latency: bool = True, max_rearms: int = 3,
+                 auto_rearm: bool = True, max_reconnects: int = 3, reconnect_s: float = 1.0,
+                 retry_s: float = _RETRY_S):
         self.port = str(port)
         if isinstance(calibration, (str, Path)):
             calibration = load_calibration(calibration)
@@ -89,6 +118,11 @@ class SerialBackend(Backend):
         self.arm_on_command = bool(arm_on_command)
         self.link_timeout_periods = float(link_timeout_periods)
         self.low_latency_requested = bool(low_latency)
+        self.max_rearms = int(max_rearms)
+        self.auto_rearm = bool(auto_rearm)
+        self.max_reconnects = int(max_reconnects)
+        self.reconnect_s = float(reconnect_s)
+        self.retry_s = float(retry_s)
         self.low_latency = False
         self.period_s = 0.01
         self.device: HelloAck | None = None
@@ -101,25 +135,42 @@ class SerialBackend(Backend):
         self._latency = LatencyRecorder()
         self._intervals = LatencyRecorder()
         self._n = dict(samples_received=0, samples_used=0, samples_stale=0, frames_lost=0, duplicates=0,
-                       commands_sent=0, late_commands=0, deadline_misses=0, link_lost=0, reconnects=0,
-                       reboots_detected=0, bytes_received=0, faults_reported=0)
+                       samples_resent=0, commands_sent=0, late_commands=0, deadline_misses=0,
+                       commands_run=0, commands_not_applied=0, commands_unverified=0, link_lost=0,
+                       reconnects=0, reboots_detected=0, bytes_received=0, faults_reported=0,
+                       watchdog_trips=0, rearms=0, arm_requests=0, disarm_requests=0, retransmissions=0)
         self._corrupt_before = 0
         self._ok_before = 0
         self._errors_before: dict = {}
+        self._events: list[tuple[int, str]] = []
+        self._in_run = False           # armed and confirmed once: commands are accounted
+        self._run_first_seq: int | None = None
+        self._arm_wanted = False
+        self.disarmed_on_exit: bool | None = None
+        self._last_seq: int | None = None
         self._reset_link()
 
     # -- link state -----------------------------------------------------------------------
     def _reset_link(self) -> None:
-        self._last_seq: int | None = None
+        """Per-connection state (``_last_seq`` is kept: a reconnect to the same boot goes on)."""
         self._last_rx = 0.0
         self._newest: tuple | None = None       # (Sample, rx time) not yet returned
         self._obs: tuple | None = None          # (Sample, rx time) last returned
         self._answered = True
         self._cmd_for: int | None = None        # seq answered by the last COMMAND
-        self._armed = False
-        self._arm_seq: int | None = None
+        self._cmd_frame = b""                   # bytes of the last COMMAND (lock-step retransmission)
+        self._cmd_t = 0.0
+        self._arm_confirmed = False
+        self._arm_status_ok = False
+        self._arm_ids: set[int] = set()
+        self._arm_t0: float | None = None
         self._arm_refused: str | None = None
+        self._arm_hold = False
+        self._left_armed: Sample | None = None
+        self._resend_asked = False
+        self._unapplied: set[int] = set()       # run commands whose fate is not known yet
         self._lost: str | None = None
+        self._rebooted = False
         self._ack: HelloAck | None = None
         self._foreign: tuple | None = None      # (version, hash) of a HELLO_ACK we cannot parse
         self._statuses: dict[int, Status] = {}
@@ -132,18 +183,35 @@ class SerialBackend(Backend):
         self._req_seq = (self._req_seq + 1) & 0xFFFFFFFF
         return self._req_seq
 
+    def _event(self, seq: int | None, text: str) -> None:
+        self._events.append((-1 if seq is None else int(seq), text))
+
+    def pop_events(self) -> list[tuple[int, str]]:
+        """Events since the last call, as ``(device seq, text)``: arming, trips, re-arms,
+        link losses and reconnections (the session writes them on ``/events``)."""
+        ev, self._events = self._events, []
+        return ev
+
+    @property
+    def armed(self) -> bool:
+        """The device confirmed ARM (STATUS OK and an ARMED sample) and has not left it since."""
+        return self._arm_confirmed
+
     # -- connection -----------------------------------------------------------------------
     def connect(self) -> None:
-        """Open the port, handshake (version and schema hash), DISARM; arming waits for the first command."""
+        """Open the port, handshake (version and schema hash), DISARM; arming waits for :meth:`arm`."""
         if self._ser is not None:
             return
-        deadline = time.perf_counter() + self.timeout_s
+        self._last_seq = None
+        self._open_session(time.perf_counter() + self.timeout_s, _HELLO_RESEND_S)
+
+    def _open_session(self, deadline: float, hello_resend_s: float) -> None:
         self._reset_link()
         self._ser, self.low_latency = open_port(self.port, self.baudrate, self.low_latency_requested,
-                                                connect_timeout_s=self.timeout_s)
+                                                connect_timeout_s=max(0.05, deadline - time.perf_counter()))
         self._fd = self._ser.fileno()
         try:
-            self._handshake(deadline)
+            self._handshake(deadline, hello_resend_s)
             self._request(Disarm(self._next_req()), deadline, "DISARM")
         except LinkLost as e:
             self._close_port()
@@ -154,20 +222,39 @@ class SerialBackend(Backend):
         self._connected_at = time.perf_counter()
 
     def disconnect(self) -> None:
-        """DISARM (every valve vented) and close the port; safe to call twice."""
+        """DISARM (every valve vented; retried) and close the port; safe to call twice.
+
+        DISARM is attempted on every exit path while the port is open, also after a
+        lost link or a reboot (best effort: a dead link cannot confirm it).
+        :attr:`disarmed_on_exit` tells whether the device confirmed it.
+        """
         if self._ser is None:
             return
+        ok = False
         try:
-            if self._lost is None:
-                d = Disarm(self._next_req())
-                self._write(encode(d))
-                end = time.perf_counter() + min(0.2, self.timeout_s)
-                while d.seq not in self._statuses and time.perf_counter() < end:
-                    self._read_some(end - time.perf_counter())
+            self._lost = None            # try even if the link was declared lost
+            d = Disarm(self._next_req())
+            self._n["disarm_requests"] += 1
+            self._write(encode(d))
+            end = time.perf_counter() + min(_DISARM_ON_EXIT_S, self.timeout_s)
+            resend = time.perf_counter() + self.retry_s
+            while d.seq not in self._statuses:
+                now = time.perf_counter()
+                if now >= end:
+                    break
+                if now >= resend:
+                    self._write(encode(d))
+                    resend = now + self.retry_s
+                self._read_some(min(end, resend) - now)
+            st = self._statuses.get(d.seq)
+            ok = st is not None and st.code == StatusCode.OK and st.state == DeviceState.DISARMED
         except (LinkLost, PncliError, OSError, serial.SerialException):
             pass
-        finally:
+        except BaseException:
             self._close_port()
+            raise
+        self.disarmed_on_exit = ok
+        self._close_port()
 
     def reconnect(self) -> None:
         """Close the port (without DISARM), reopen it and go through the handshake again."""
@@ -176,7 +263,7 @@ class SerialBackend(Backend):
         self.connect()
 
     def rearm(self) -> None:
-        """Leave SAFE: DISARM now (confirmed by the device); the next command re-arms.
+        """Leave SAFE: DISARM now (confirmed by the device, retried); the next command re-arms.
 
         Raises
         ------
@@ -185,8 +272,13 @@ class SerialBackend(Backend):
         """
         self._check_open()
         self._request(Disarm(self._next_req()), time.perf_counter() + self.timeout_s, "DISARM")
-        self._armed = False
+        self._arm_confirmed = False
+        self._arm_status_ok = False
         self._arm_refused = None
+        self._arm_ids.clear()
+        self._arm_t0 = None
+        self._arm_wanted = True
+        self._arm_hold = False
 
     def _close_port(self) -> None:
         if self._ser is not None:
@@ -213,7 +305,7 @@ class SerialBackend(Backend):
             raise LinkLost(f"{self.port}: {self._lost}")
 
     # -- handshake and requests -------------------------------------------------------------
-    def _handshake(self, deadline: float) -> None:
+    def _handshake(self, deadline: float, resend_s: float = _HELLO_RESEND_S) -> None:
         try:
             self._ser.reset_input_buffer()
         except (serial.SerialException, OSError):
@@ -235,7 +327,8 @@ class SerialBackend(Backend):
                 raise PncliError(f"{self.port}: no answer to HELLO within {self.timeout_s:.1f} s; {why}")
             if now >= resend:
                 self._write(encode(hello))
-                resend = now + _HELLO_RESEND_S
+                self._resend_asked = True       # a lock-step device answers with its SAMPLE again
+                resend = now + resend_s
             self._read_some(min(deadline, resend) - now)
         ack = self._ack
         if ack.version != PROTOCOL_VERSION or ack.schema_hash != SCHEMA_HASH:
@@ -258,12 +351,21 @@ class SerialBackend(Backend):
                          f"0x{SCHEMA_HASH:08x} (firmware built from another protocol layout, docs/protocol.md)")
 
     def _request(self, msg, deadline: float, what: str) -> Status:
-        self._write(encode(msg))
+        """Send a request and wait for the STATUS echoing its seq, resending every ``retry_s``
+        (the same request id: DISARM and ARM are idempotent)."""
+        key = "disarm_requests" if isinstance(msg, Disarm) else "arm_requests"
+        frame = encode(msg)
+        resend = 0.0
         while msg.seq not in self._statuses:
             now = time.perf_counter()
             if now >= deadline:
-                raise self._lose(f"no answer to {what} within {self.timeout_s:.1f} s")
-            self._read_some(deadline - now)
+                raise self._lose(f"no answer to {what} within {self.timeout_s:.1f} s "
+                                 f"({self._n[key]} {what} frames sent)")
+            if now >= resend:
+                self._write(frame)
+                self._n[key] += 1
+                resend = now + self.retry_s
+            self._read_some(min(deadline, resend) - now)
         st = self._statuses.pop(msg.seq)
         if st.code != StatusCode.OK:
             raise PncliError(f"{self.port}: device refused {what}: {_code_name(st.code)}")
@@ -319,14 +421,20 @@ class SerialBackend(Backend):
         elif isinstance(item, HelloAck):
             self._ack = item
         elif isinstance(item, Status):
-            if item.request_type == MsgType.ARM and item.seq == self._arm_seq and item.code != StatusCode.OK:
-                self._arm_refused = _code_name(item.code)
-                self._armed = False
+            if item.request_type == MsgType.ARM and item.seq in self._arm_ids:
+                if item.code == StatusCode.OK:
+                    self._arm_status_ok = True
+                elif self._arm_refused is None:
+                    self._arm_refused = _code_name(item.code)
             else:
                 self._statuses[item.seq] = item
+                if len(self._statuses) > 32:
+                    self._statuses.pop(next(iter(self._statuses)))
         elif isinstance(item, Fault):
             self.last_fault = item
             self._n["faults_reported"] += 1
+            self._event(item.seq, f"device FAULT at tick {item.seq}: {_fault_names(item.faults)} "
+                                  f"(cause bit {item.cause}), state {_state_name(item.state)}")
 
     def _on_sample(self, s: Sample, now: float) -> None:
         last = self._last_seq
@@ -334,23 +442,63 @@ class SerialBackend(Backend):
             if s.seq < last:
                 if self._lost is None:
                     self._n["reboots_detected"] += 1
-                self._lose(f"device rebooted (sample seq went back from {last} to {s.seq}); reconnect")
+                self._rebooted = True
+                self._lose(f"device rebooted (sample seq went back from {last} to {s.seq})")
                 return
             if s.seq == last:
-                self._n["duplicates"] += 1
+                if self._resend_asked:
+                    self._n["samples_resent"] += 1   # the copy a HELLO or a retransmission asks for
+                    self._resend_asked = False
+                else:
+                    self._n["duplicates"] += 1
                 return
             self._n["frames_lost"] += s.seq - last - 1
-            self._intervals.add(now - self._last_rx)
+            if self._last_rx:
+                self._intervals.add(now - self._last_rx)
+        self._resend_asked = False
         self._last_seq = s.seq
         self._last_rx = now
         self._n["samples_received"] += 1
-        if self._cmd_for is not None and self._cmd_for == s.seq - 1 and s.state == DeviceState.ARMED:
+        if self._cmd_for is not None and self._cmd_for == s.seq - 1 and self._in_run:
             if s.applied_seq != self._cmd_for:
                 self._n["deadline_misses"] += 1
+        if self._unapplied:
+            self._settle_commands(s)
         if self._newest is not None:
             self._n["samples_stale"] += 1
         self._newest = (s, now)
         self.device_state = s.state
+        if self._arm_confirmed and s.state != DeviceState.ARMED:
+            self._arm_confirmed = False
+            self._arm_status_ok = False
+            self._arm_ids.clear()
+            self._left_armed = s
+            if s.state == DeviceState.SAFE:
+                self._n["watchdog_trips"] += 1
+            self._event(s.seq, f"device left ARMED at tick {s.seq}: state {_state_name(s.state)}, "
+                               f"faults {_fault_names(s.faults)}")
+        elif (not self._arm_confirmed and self._arm_status_ok and s.state == DeviceState.ARMED
+              and self._cmd_for is not None and s.applied_seq == self._cmd_for):
+            self._arm_confirmed = True
+            self._arm_t0 = None
+            if not self._in_run:
+                self._in_run = True
+                self._run_first_seq = s.seq
+            self._event(s.seq, f"armed at tick {s.seq} (STATUS OK, sample ARMED, command {s.applied_seq} applied)")
+
+    def _settle_commands(self, s: Sample) -> None:
+        """Decide the fate of the commands sent during the run from ``applied_seq`` (section 7.1)."""
+        a = -1 if s.applied_seq == NO_SEQ else int(s.applied_seq)
+        for c in sorted(self._unapplied):
+            if c + 1 > s.seq:
+                break                                  # not due yet
+            self._unapplied.discard(c)
+            if a == c:
+                continue                               # applied
+            if c + 1 == s.seq or a < c:
+                self._n["commands_not_applied"] += 1   # due at this tick, or never latched
+            else:
+                self._n["commands_unverified"] += 1    # its tick's sample was lost; superseded since
 
     # -- the control loop ---------------------------------------------------------------------
     def _link_deadline(self) -> float:
@@ -359,6 +507,65 @@ class SerialBackend(Backend):
             return base + self.timeout_s
         return base + self.link_timeout_periods * self.period_s
 
+    def arm(self) -> SensorSample:
+        """Arm the device and return the first sample of the armed run.
+
+        Answers samples with zero duties (ARM in the same write as each COMMAND, retried
+        with every command) until the device confirms: a STATUS OK for an ARM, and a
+        SAMPLE reporting ``state`` ARMED and ``applied_seq`` equal to the command just sent.
+
+        Raises
+        ------
+        DeviceFault
+            The device refused ARM (NO_HANDSHAKE, ...) or did not confirm within ``timeout_s``.
+        LinkLost
+            The link was lost while arming.
+        """
+        self._check_open()
+        self._arm_wanted = True
+        while True:
+            o = self.get_observation()
+            if self._arm_confirmed and o.applied_seq == self._cmd_for:
+                return o
+            self.send_action(np.zeros(6))
+
+    def _check_arming(self, now: float) -> None:
+        """Refusals and timeouts of ARM; the re-arm of section 8.6 after a trip."""
+        if self._arm_refused is not None:
+            why, self._arm_refused = self._arm_refused, None
+            self._event(self._last_seq, f"device refused ARM: {why}")
+            if why != "BAD_STATE":
+                raise DeviceFault(f"{self.port}: device refused ARM: {why}; stopped for safety")
+            self._recover("SAFE", self._last_seq)        # SAFE already: DISARM, then ARM again
+        s = self._left_armed
+        if s is not None:
+            self._left_armed = None
+            if s.state == DeviceState.DISARMED:
+                raise DeviceFault(f"{self.port}: device disarmed itself at tick {s.seq} "
+                                  f"(faults {_fault_names(s.faults)}); stopped for safety")
+            if self.auto_rearm:
+                self._recover(_state_name(s.state), s.seq, _fault_names(s.faults))
+            else:
+                self._arm_hold = True                      # the caller re-arms (rearm())
+        if self._arm_wanted and not self._arm_confirmed and self._arm_t0 is not None \
+                and now - self._arm_t0 > self.timeout_s:
+            st = _state_name(self.device_state)
+            raise DeviceFault(f"{self.port}: device did not confirm ARM within {self.timeout_s:.1f} s "
+                              f"({self._n['arm_requests']} ARM sent, last sample state {st}); stopped for safety")
+
+    def _recover(self, state: str, seq, faults: str = "") -> None:
+        """DISARM (confirmed) so that the next command re-arms; bounded by ``max_rearms`` once armed."""
+        if self._in_run:
+            if self._n["rearms"] >= self.max_rearms:
+                raise DeviceFault(f"{self.port}: device went {state} at tick {seq}"
+                                  + (f" (faults {faults})" if faults else "")
+                                  + f" after {self._n['rearms']} re-arms (limit {self.max_rearms}); "
+                                  "stopped for safety")
+            self._n["rearms"] += 1
+        self.rearm()
+        self._event(self._last_seq, f"re-arming after {state} at tick {seq}: DISARM confirmed, ARM with the "
+                                    f"next command (re-arm {self._n['rearms']} of at most {self.max_rearms})")
+
     def get_observation(self) -> SensorSample:
         """Block until a new sample; return the newest one (older queued samples are dropped).
 
@@ -366,10 +573,21 @@ class SerialBackend(Backend):
         ------
         LinkLost
             No valid sample for ``link_timeout_periods`` periods, port closed, device
-            rebooted.
+            rebooted, and reconnection impossible or over budget.
+        DeviceFault
+            ARM refused or unconfirmed, or a trip beyond ``max_rearms``.
         """
+        while True:
+            try:
+                return self._observe()
+            except LinkLost as e:
+                if not self._reconnect_in_run(str(e)):
+                    raise
+
+    def _observe(self) -> SensorSample:
         self._check_open()
         self._drain()
+        self._check_arming(time.perf_counter())
         while self._newest is None:
             if self._lost is not None:
                 break
@@ -381,7 +599,16 @@ class SerialBackend(Backend):
                 raise self._lose(f"link lost: no valid sample for {since * 1e3:.0f} ms "
                                  f"({since / self.period_s:.1f} periods; last seq {last}, "
                                  f"{self._decoder.frames_corrupt} corrupt frames)")
-            self._read_some(remaining)
+            if self.lockstep and self._cmd_frame and now - self._cmd_t >= self.retry_s:
+                # section 7.4: the COMMAND or the SAMPLE answering it was lost; send it again
+                self._write(self._cmd_frame)
+                self._cmd_t = now
+                self._resend_asked = True
+                self._n["retransmissions"] += 1
+            wait = remaining if not (self.lockstep and self._cmd_frame) else min(
+                remaining, self._cmd_t + self.retry_s - now)
+            self._read_some(max(wait, 0.0))
+            self._check_arming(time.perf_counter())
         if self._lost is not None:
             raise LinkLost(f"{self.port}: {self._lost}")
         s, t = self._newest
@@ -394,8 +621,47 @@ class SerialBackend(Backend):
         return SensorSample(seq=s.seq, t_s=s.seq * self.period_s, rod_m=rod, pressure_Pa=pr, force_N=f,
                             faults=int(s.faults), applied_seq=-1 if s.applied_seq == NO_SEQ else int(s.applied_seq))
 
+    def _reconnect_in_run(self, reason: str) -> bool:
+        """Section 8.5: reopen, handshake and DISARM within ``reconnect_s``, same boot only; True if done."""
+        if not (self._in_run and self._arm_wanted) or self._rebooted or self.device is None \
+                or self._n["reconnects"] >= self.max_reconnects or self.reconnect_s <= 0:
+            return False
+        boot, last = self.device.boot_id, self._last_seq
+        self._n["commands_unverified"] += len(self._unapplied)
+        t0 = time.perf_counter()
+        self._event(last, f"link lost after tick {last}: {reason.removeprefix(self.port + ': ')}; reconnecting")
+        self._close_port()
+        deadline = t0 + self.reconnect_s
+        why = ""
+        while True:
+            try:
+                self._open_session(deadline, self.retry_s)
+                break
+            except PncliError as e:
+                why = str(e)
+                if time.perf_counter() + 0.02 >= deadline:
+                    self._lost = f"link lost ({reason}); reconnection failed within {self.reconnect_s:.1f} s: {why}"
+                    self._event(last, self._lost)
+                    return False
+                time.sleep(0.02)
+        self._n["reconnects"] += 1
+        if self.device.boot_id != boot:
+            self._rebooted = True
+            self._n["reboots_detected"] += 1
+            self._lost = "device rebooted during the outage (new boot id): not resuming"
+            self._event(last, self._lost)
+            return False
+        self._arm_wanted = True
+        self._event(last, f"reconnected after {(time.perf_counter() - t0) * 1e3:.0f} ms (same boot, "
+                          f"reconnect {self._n['reconnects']} of at most {self.max_reconnects}); re-arming")
+        return True
+
     def send_action(self, duties) -> AppliedCommand:
-        """Send 6 duties in [0, 1] (clipped, NaN -> 0, quantised to 1/10000) answering the last sample."""
+        """Send 6 duties in [0, 1] (clipped, NaN -> 0, quantised to 1/10000) answering the last sample.
+
+        While the device has not confirmed ARM, the COMMAND is preceded by ARM in the same
+        write and what is returned says ``armed=False`` with zero duties (nothing applied).
+        """
         self._check_open()
         d = np.clip(np.nan_to_num(np.asarray(duties, dtype=float).reshape(6), nan=0.0), 0.0, 1.0)
         q = np.rint(d * DUTY_FULL_SCALE).astype(np.int64)
@@ -403,15 +669,26 @@ class SerialBackend(Backend):
             seq = self._obs[0].seq
         else:
             seq = self._last_seq if self._last_seq is not None else 0
+        if self.arm_on_command and not self._arm_wanted:
+            self._arm_wanted = True
         frames = b""
-        if self.arm_on_command and not self._armed and self._arm_refused is None:
-            self._arm_seq = self._next_req()
-            frames += encode(Arm(self._arm_seq))
-            self._armed = True
-        frames += encode(Command(seq, tuple(int(x) for x in q)))
-        self._write(frames)
         now = time.perf_counter()
+        if self._arm_wanted and not self._arm_confirmed and not self._arm_status_ok \
+                and self._left_armed is None and not self._arm_hold:
+            arm_id = self._next_req()
+            self._arm_ids.add(arm_id)
+            if self._arm_t0 is None:
+                self._arm_t0 = now
+            frames += encode(Arm(arm_id))
+            self._n["arm_requests"] += 1
+        cmd = encode(Command(seq, tuple(int(x) for x in q)))
+        self._write(frames + cmd)
+        now = time.perf_counter()
+        self._cmd_frame, self._cmd_t = cmd, now
         self._n["commands_sent"] += 1
+        if self._in_run:
+            self._n["commands_run"] += 1
+            self._unapplied.add(seq)
         if self._obs is not None and not self._answered:
             lat = now - self._obs[1]
             self._latency.add(lat)
@@ -420,24 +697,51 @@ class SerialBackend(Backend):
             self._answered = True
         self._cmd_for = seq
         zeros = np.zeros(6)
-        if not self._armed:
-            note = f"device refused ARM: {self._arm_refused}" if self._arm_refused else "not armed"
+        if not self._arm_confirmed:
+            if not self._arm_wanted:
+                note = "not armed"
+            elif self.device_state == DeviceState.SAFE:
+                note = "device SAFE (watchdog tripped): vented until re-armed"
+            else:
+                note = "arming: the device has not confirmed ARM"
             return AppliedCommand(seq=seq, duties=zeros, armed=False, note=note)
-        if self.device_state == DeviceState.SAFE:
-            return AppliedCommand(seq=seq, duties=zeros, armed=False,
-                                  note="device SAFE (watchdog tripped): vented until rearm()")
         return AppliedCommand(seq=seq, duties=q / DUTY_FULL_SCALE, armed=True)
 
     # -- reporting -------------------------------------------------------------------------------
+    def link_metrics(self) -> dict:
+        """Link quality of the armed run (from the first confirmed ARM on), JSON-ready.
+
+        ``ticks`` device ticks spanned; ``commands`` sent; ``not_applied`` commands the
+        device reported it did not apply when due (``applied_seq``, section 7.1: late,
+        lost, or sent while not armed), ``unverified`` those whose tick's sample was lost;
+        ``late`` commands written more than one period after their sample; ``frames_lost``
+        (sequence gaps), ``duplicates``, ``reconnects``, ``rearms``, ``watchdog_trips``;
+        and the percentages the checks use.
+        """
+        n = self._n
+        ticks = 0 if self._run_first_seq is None or self._last_seq is None else self._last_seq - self._run_first_seq + 1
+        cmds = n["commands_run"]
+        pct = (lambda a, b: 100.0 * a / b if b else 0.0)
+        return {"ticks": ticks, "commands": cmds, "not_applied": n["commands_not_applied"],
+                "unverified": n["commands_unverified"], "late": n["late_commands"],
+                "frames_lost": n["frames_lost"], "duplicates": n["duplicates"], "reconnects": n["reconnects"],
+                "rearms": n["rearms"], "watchdog_trips": n["watchdog_trips"],
+                "retransmissions": n["retransmissions"],
+                "not_applied_pct": pct(n["commands_not_applied"], cmds), "late_pct": pct(n["late_commands"], cmds),
+                "frames_lost_pct": pct(n["frames_lost"], ticks), "duplicates_pct": pct(n["duplicates"], ticks),
+                "armed": bool(self._in_run)}
+
     def timing(self) -> dict:
         """Timing and link statistics for the run summary (flat, JSON-ready).
 
         Keys: ``latency_median_ms``, ``latency_p99_ms``, ``latency_max_ms`` (sample read to
         command written), ``late_commands`` (latency above one period),
-        ``deadline_misses`` (commands the device did not apply on the tick they were
-        due, from ``applied_seq``), ``frames_lost`` (sequence gaps), ``frames_corrupt``,
-        ``samples_stale`` (older queued samples dropped), ``sample_interval_max_ms``, and
-        counters of samples, commands, duplicates, reconnects and reboots.
+        ``deadline_misses`` (samples of the armed run whose ``applied_seq`` is not the
+        command answering the previous sample, whatever the state), ``commands_not_applied``,
+        ``frames_lost`` (sequence gaps), ``frames_corrupt``, ``samples_stale`` (older
+        queued samples dropped), ``sample_interval_max_ms``, counters of samples,
+        commands, duplicates, requests, retransmissions, re-arms, reconnects and reboots,
+        and ``disarmed_on_exit`` (the device confirmed the final DISARM).
         """
         lat = self._latency.summary_ms()
         iv = self._intervals.summary_ms()
@@ -451,6 +755,7 @@ class SerialBackend(Backend):
             "frames_corrupt": self._corrupt_before + self._decoder.frames_corrupt,
             "decode_errors": errors,
             "sample_interval_median_ms": iv["median"], "sample_interval_max_ms": iv["max"],
+            "disarmed_on_exit": self.disarmed_on_exit,
         }
         out.update(self._n)
         return out
@@ -460,7 +765,9 @@ class SerialBackend(Backend):
         d = {"backend": "serial", "port": self.port, "period_s": self.period_s, "baudrate": self.baudrate,
              "low_latency": self.low_latency, "protocol_version": PROTOCOL_VERSION,
              "schema_hash": f"0x{SCHEMA_HASH:08x}",
-             "calibration": self.calibration.source if self.calibration is not None else None}
+             "calibration": self.calibration.source if self.calibration is not None else None,
+             "max_rearms": self.max_rearms, "max_reconnects": self.max_reconnects,
+             "reconnect_s": self.reconnect_s}
         if ack is not None:
             d.update({"device_boot_id": ack.boot_id, "watchdog_ticks": ack.watchdog_ticks,
                       "lockstep": self.lockstep})
@@ -469,6 +776,20 @@ class SerialBackend(Backend):
     def ground_truth(self) -> None:
         """Hardware has no ground truth."""
         return None
+
+
+def _state_name(state: int) -> str:
+    try:
+        return DeviceState(state).name
+    except ValueError:
+        return f"state {state}"
+
+
+def _fault_names(faults: int) -> str:
+    if not faults:
+        return "none"
+    names = [f.name for f in FaultFlag if f.value and faults & f.value]
+    return "|".join(names) if names else f"0x{faults:04x}"
 
 
 def _code_name(code: int) -> str:

@@ -1,0 +1,31 @@
+"""Link quality of a run on hardware: its metrics are part of the result, with checks.
+
+A serial run reports, from :meth:`~pncli.backends.serial.SerialBackend.link_metrics`,
+the commands the device did not apply when due, late commands, lost and duplicated
+frames, reconnections and re-arms.  Their limits live in the experiment file's
+``[checks]`` (``link_not_applied_pct``, ``link_late_pct``, ``link_frames_lost_pct``,
+``link_duplicates_pct``, ``link_reconnects``, ``link_rearms``); a run whose commands
+were not applied fails its checks.
+"""
+
+from __future__ import annotations
+
+from pncli.experiments.base import Check
+
+__all__ = ["LINK_CHECKS", "link_checks"]
+
+#: (check name, link metric, key in [checks], default limit); every check is ``value <= limit``.
+LINK_CHECKS = (
+    ("link.not_applied_pct", "not_applied_pct", "link_not_applied_pct", 1.0),
+    ("link.late_pct", "late_pct", "link_late_pct", 5.0),
+    ("link.frames_lost_pct", "frames_lost_pct", "link_frames_lost_pct", 1.0),
+    ("link.duplicates_pct", "duplicates_pct", "link_duplicates_pct", 1.0),
+    ("link.reconnects", "reconnects", "link_reconnects", 1),
+    ("link.rearms", "rearms", "link_rearms", 1),
+)
+
+
+def link_checks(link: dict, thresholds: dict) -> list[Check]:
+    """The link checks of a run from its link metrics and the experiment file's ``[checks]``."""
+    return [Check(name, float(link[key]), float(thresholds.get(tkey, default)), "<=")
+            for name, key, tkey, default in LINK_CHECKS]
