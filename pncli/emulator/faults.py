@@ -16,8 +16,10 @@ A :class:`FaultPlan` (from a TOML file or built in code) says which faults to in
 - events at given emulator ticks (``[[events]]``, ``tick`` counted from the start of the
   emulator, across reboots): any of the kinds above, ``stall`` (nothing is transmitted
   for ``ticks`` ticks; the device keeps running, so its watchdog trips), ``reboot``
-  (firmware reset: DISARMED, tick counter back to 0, new boot id) and ``close`` (the
-  port is closed: the pty disappears, a TCP client is disconnected);
+  (firmware reset: DISARMED, tick counter back to 0, new boot id), ``close`` (the
+  port is closed: the pty disappears, a TCP client is disconnected) and
+  ``drop_commands`` (every COMMAND received during ``ticks`` ticks is lost, while samples
+  still flow: 3 or more trip the watchdog);
 - ``[rx_rates] drop_command``: probability that a received COMMAND is lost;
 - ``[drop_first]``: message name -> N, the first N frames of that message are lost, in
   whichever direction it travels (``ARM = 1``: the host's first ARM never arrives;
@@ -58,7 +60,7 @@ __all__ = ["FRAME_FAULTS", "EVENT_KINDS", "FaultEvent", "FaultPlan", "FaultRecor
 #: Faults applied to one SAMPLE frame (order fixes how one random draw picks among them).
 FRAME_FAULTS = ("drop_frame", "drop_byte", "flip", "insert", "truncate", "garbage")
 #: Kinds allowed in ``[[events]]``.
-EVENT_KINDS = FRAME_FAULTS + ("stall", "reboot", "close")
+EVENT_KINDS = FRAME_FAULTS + ("stall", "reboot", "close", "drop_commands")
 #: Frame faults that destroy the frame (one lost sample each).
 DESTRUCTIVE = ("drop_frame", "drop_byte", "flip", "insert", "truncate")
 

@@ -90,6 +90,7 @@ class Emulator:
         self.decoder = StreamDecoder(synced=True)
         self.tick_index = -1
         self._stall_until = -1
+        self._mute_until = -1
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._sent_at: dict[int, float] = {}
@@ -97,7 +98,8 @@ class Emulator:
         self.round_trip = LatencyRecorder()
         self.tick_lateness = LatencyRecorder()
         self.counters = dict(late_ticks=0, overrun_ticks=0, commands_late=0, commands_missing=0,
-                             samples_written=0, samples_stalled=0, samples_resent=0, host_disconnects=0)
+                             samples_written=0, samples_stalled=0, samples_resent=0, host_disconnects=0,
+                             commands_muted=0)
         self.stopped_reason = ""
         self.error: BaseException | None = None
 
@@ -206,6 +208,9 @@ class Emulator:
             if ev.kind == "stall":
                 self._stall_until = g + ev.ticks
                 self.injector.record(g, "stall", None, f"{ev.ticks} ticks")
+            elif ev.kind == "drop_commands":
+                self._mute_until = g + ev.ticks
+                self.injector.record(g, "drop_commands", None, f"{ev.ticks} ticks")
             elif ev.kind == "reboot":
                 self.injector.record(g, "reboot", None, f"boot tick {dev.k} -> 0")
                 dev.reboot()
@@ -257,6 +262,9 @@ class Emulator:
             if inj.drop_first(item, self.tick_index):
                 continue
             if isinstance(item, Command):
+                if self.tick_index < self._mute_until:
+                    self.counters["commands_muted"] += 1
+                    continue
                 if inj.drop_command(self.tick_index, item.seq):
                     continue
                 t0 = self._sent_at.get(item.seq)

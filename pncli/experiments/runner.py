@@ -211,6 +211,8 @@ def _run_experiment(exp_cls, opts: RunOptions, progress_factory, term) -> dict:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
+    if ctx.session is not None:
+        ctx.session.write_events()           # device events of the last moments (refused ARM, trip, ...)
     if reason:
         rec.event(ctx.session.t_s if ctx.session else 0.0, f"{status}: {reason}")
     rec.flush()
@@ -251,6 +253,7 @@ def _run_experiment(exp_cls, opts: RunOptions, progress_factory, term) -> dict:
             pass
     if link is not None:
         summary["link"] = link
+        summary["device_events"] = ctx.session.device_events if ctx.session else []
     summary.update(ctx.notes)
     rec.finish(json.loads(json.dumps(summary, default=_json_default)), status=status, reason=reason)
     figs = []

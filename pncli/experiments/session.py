@@ -10,6 +10,7 @@ session's :meth:`~pncli.recorder.Recorder.tick_writer`).
 
 from __future__ import annotations
 
+import copy
 import time
 from operator import attrgetter, itemgetter
 from typing import Callable
@@ -44,6 +45,15 @@ _command_values = attrgetter(*_COMMAND)
 _truth_pose, _truth_legs, _truth_external = (itemgetter(*names) for names in _TRUTH.values())
 
 
+def warm_up_controller(controller: PositionController) -> None:
+    """Step a deep copy of ``controller`` once on a rest reading (the original is untouched)."""
+    rest = SensorSample(seq=0, t_s=0.0, rod_m=np.zeros(6), pressure_Pa=np.zeros(6), force_N=0.0)
+    try:
+        copy.deepcopy(controller).step(rest, np.zeros(6), None)
+    except Exception:  # noqa: BLE001 - a warm-up must never stop a run
+        pass
+
+
 class Session:
     """Runs ticks and records them.
 
@@ -69,6 +79,7 @@ class Session:
         self.t0_s: float | None = None
         self.seq0: int | None = None
         self.exchanges = 0            # samples answered (fewer than ticks if frames were lost)
+        self.device_events: list[str] = []   # what the backend reported (arming, trips, reconnections)
         self.estimator = None         # object with .step(sample, out) -> dict for /estimate
         self.f_m_source = None        # callable() -> f_m for Eq. 11, or None
         self.on_tick: Callable | None = None
@@ -81,10 +92,16 @@ class Session:
         return 0.0 if self.sample is None else self.sample.t_s - self.t0_s
 
     def first(self) -> SensorSample:
-        """Arm the backend (the device confirms ARM) and take the session's first sample."""
+        """Arm the backend (the device confirms ARM) and take the session's first sample.
+
+        The controller is warmed up first on a throw-away copy: its first step costs tens
+        of ms (lazy initialisation), which on a rig would starve the device's watchdog
+        (3 periods) right after ARM.
+        """
+        warm_up_controller(self.ctl)
         self.sample = self.backend.arm()
         self.t0_s, self.seq0 = self.sample.t_s, self.sample.seq
-        self._events()
+        self.write_events()
         return self.sample
 
     @property
@@ -92,10 +109,11 @@ class Session:
         """Device ticks since the session's first sample."""
         return 0 if self.sample is None else self.sample.seq - self.seq0
 
-    def _events(self) -> None:
+    def write_events(self) -> None:
         """Write the backend's device events (trips, re-arms, reconnections) on ``/events``."""
         for _seq, text in self.backend.pop_events():
             self.rec.event(self.t_s, text)
+            self.device_events.append(text)
 
     def _ticks(self, n_ticks: int):
         """Samples until ``n_ticks`` device ticks have passed: the length is simulated time,
@@ -142,7 +160,7 @@ class Session:
         self.sample = self.backend.get_observation()
         if self.progress is not None:
             self.progress(max(1, self.sample.seq - prev))
-        self._events()
+        self.write_events()
 
     def _log_tick(self, s: SensorSample, t: float, applied, h_ref=None, out=None) -> None:
         """Record, in one call, what the device measured and was sent, the controller's

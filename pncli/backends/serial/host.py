@@ -676,6 +676,9 @@ class SerialBackend(Backend):
         if self._arm_wanted and not self._arm_confirmed and not self._arm_status_ok \
                 and self._left_armed is None and not self._arm_hold:
             arm_id = self._next_req()
+            if self._arm_ids:
+                self._event(seq, f"ARM not confirmed by tick {seq} (state {_state_name(self.device_state)}, "
+                                 f"no STATUS OK): ARM sent again (attempt {len(self._arm_ids) + 1})")
             self._arm_ids.add(arm_id)
             if self._arm_t0 is None:
                 self._arm_t0 = now
