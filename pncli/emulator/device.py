@@ -200,6 +200,7 @@ class DeviceModel:
                 return [self._status(msg, StatusCode.BAD_STATE)]
             if self.state == DeviceState.DISARMED:
                 self.state = DeviceState.ARMED
+                self.applied_seq = NO_SEQ
                 self._pending = None
                 self._newest_seq = -1
                 self._missed = 0
@@ -272,6 +273,8 @@ class DeviceModel:
                     self.counters["watchdog_trips"] += 1
                     out.append(Fault(seq=self.k, faults=int(self.latched), state=int(self.state),
                                      cause=FaultFlag.WATCHDOG.bit_length() - 1))
+        if self.state != DeviceState.ARMED:
+            self.applied_seq = NO_SEQ          # vented: no command drives the valves
         rod, pr, f = self.plant.measure()
         pot, prc, fc, sat = self.adc.to_counts(rod, pr, f)
         flags = self.latched | self._transient | (FaultFlag.SATURATED if sat else FaultFlag.NONE)

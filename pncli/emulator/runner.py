@@ -311,7 +311,8 @@ class Emulator:
                "tick_lateness_median_ms": lat["median"], "tick_lateness_p99_ms": lat["p99"],
                "tick_lateness_max_ms": lat["max"],
                "rx_frames_ok": self.decoder.frames_ok, "rx_frames_corrupt": self.decoder.frames_corrupt,
-               "faults_injected": self.injector.counts(), "stopped": self.stopped_reason}
+               "faults_injected": self.injector.counts(), "stopped": self.stopped_reason,
+               "device_state": DeviceState(self.device.state).name, "device_latched": int(self.device.latched)}
         out.update(self.counters)
         out.update({f"device_{k}": v for k, v in self.device.counters.items()})
         out.update(self.transport.stats())

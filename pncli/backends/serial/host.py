@@ -166,6 +166,7 @@ class SerialBackend(Backend):
         self._arm_t0: float | None = None
         self._arm_refused: str | None = None
         self._arm_hold = False
+        self._bad_state_seen = False
         self._left_armed: Sample | None = None
         self._resend_asked = False
         self._unapplied: set[int] = set()       # run commands whose fate is not known yet
@@ -481,6 +482,7 @@ class SerialBackend(Backend):
               and self._cmd_for is not None and s.applied_seq == self._cmd_for):
             self._arm_confirmed = True
             self._arm_t0 = None
+            self._bad_state_seen = False
             if not self._in_run:
                 self._in_run = True
                 self._run_first_seq = s.seq
@@ -534,9 +536,13 @@ class SerialBackend(Backend):
         if self._arm_refused is not None:
             why, self._arm_refused = self._arm_refused, None
             self._event(self._last_seq, f"device refused ARM: {why}")
-            if why != "BAD_STATE":
-                raise DeviceFault(f"{self.port}: device refused ARM: {why}; stopped for safety")
-            self._recover("SAFE", self._last_seq)        # SAFE already: DISARM, then ARM again
+            if why != "BAD_STATE" or self._bad_state_seen:
+                again = " again after DISARM" if why == "BAD_STATE" else ""
+                raise DeviceFault(f"{self.port}: device refused ARM{again}: {why}; stopped for safety")
+            self._bad_state_seen = True                  # SAFE already: DISARM, then ARM again (once)
+            t0 = self._arm_t0
+            self._recover("SAFE", self._last_seq)
+            self._arm_t0 = t0                            # still the same arming: same deadline
         s = self._left_armed
         if s is not None:
             self._left_armed = None
@@ -581,7 +587,10 @@ class SerialBackend(Backend):
             try:
                 return self._observe()
             except LinkLost as e:
+                lost = self._lost
                 if not self._reconnect_in_run(str(e)):
+                    if self._lost is not None and self._lost != lost:
+                        raise LinkLost(f"{self.port}: {self._lost}") from None   # why reconnecting failed
                     raise
 
     def _observe(self) -> SensorSample:
