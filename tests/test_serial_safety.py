@@ -39,8 +39,8 @@ SHORT = {"duration_s": 1.0, "times_s": [0.0, 0.3], "duties": [0.0, 0.45]}
 
 
 @contextlib.contextmanager
-def emulator(mode="lockstep", plan=None, seed=7, tcp=False):
-    dev = DeviceModel(RIG, seed=seed, lockstep=(mode == "lockstep"))
+def emulator(mode="lockstep", plan=None, seed=7, tcp=False, initial="vented"):
+    dev = DeviceModel(RIG, seed=seed, lockstep=(mode == "lockstep"), initial=initial)
     tr = TcpTransport() if tcp else PtyTransport()
     emu = Emulator(dev, tr, mode=mode, faults=plan).start()
     try:
@@ -503,3 +503,16 @@ def test_fault_plan_new_keys_are_validated(tmp_path):
     plan = load_fault_plan(p)
     assert plan.drop_first == {"ARM": 2} and plan.refuse_arm == "NO_HANDSHAKE"
     assert plan.events[0].kind == "drop_commands" and plan.events[0].ticks == 4
+
+
+def test_calibrate_sensors_works_right_after_a_lockstep_run(tmp_path):
+    """Point 8's symptom: the SAMPLE a lock-step device resends after HELLO predates the DISARM."""
+    from click.testing import CliRunner
+    from pncli.backends.serial.cli import calibrate_sensors
+    with emulator(initial="vented") as emu:
+        s = run_open_loop(emu, tmp_path, duties=[0.0, 0.0])      # the rods stay at rest
+        assert s["status"] == "completed"
+        r = CliRunner().invoke(calibrate_sensors, ["--port", emu.transport.url, "--out",
+                                                   str(tmp_path / "sensors.toml"), "--samples", "20"])
+        assert r.exit_code == 0, r.output
+        assert emu.device.state == DeviceState.DISARMED

@@ -36,9 +36,16 @@ def collect_rest_counts(backend, n: int) -> np.ndarray:
     clocks a lock-step emulator).
     """
     rows = np.empty((int(n), 13))
-    for i in range(int(n)):
+    before = getattr(backend, "connected_seq", None)
+    i = 0
+    while i < int(n):
         backend.get_observation()
         s = backend.last_raw
+        if before is not None and s.seq <= before:
+            # taken before the DISARM of connect() (a lock-step device resends its last SAMPLE
+            # after HELLO): its state and readings are those of the previous session
+            backend.send_action(SAFE_DUTIES)
+            continue
         if s.state == DeviceState.ARMED:
             raise PncliError(f"{backend.port}: device is ARMED; calibration needs it vented (DISARMED)")
         if s.faults & FaultFlag.SATURATED:
@@ -46,6 +53,7 @@ def collect_rest_counts(backend, n: int) -> np.ndarray:
         rows[i, 0:6] = s.pot
         rows[i, 6:12] = s.pressure
         rows[i, 12] = s.force
+        i += 1
         backend.send_action(SAFE_DUTIES)
     return rows
 

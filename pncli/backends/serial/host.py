@@ -147,6 +147,7 @@ class SerialBackend(Backend):
         self._run_first_seq: int | None = None
         self._arm_wanted = False
         self.disarmed_on_exit: bool | None = None
+        self.connected_seq: int | None = None
         self._last_seq: int | None = None
         self._reset_link()
 
@@ -221,6 +222,8 @@ class SerialBackend(Backend):
             self._close_port()
             raise
         self._connected_at = time.perf_counter()
+        #: newest device tick seen when DISARM was confirmed (samples up to it predate it)
+        self.connected_seq = self._last_seq
 
     def disconnect(self) -> None:
         """DISARM (every valve vented; retried) and close the port; safe to call twice.
