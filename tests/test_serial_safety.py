@@ -163,6 +163,8 @@ def test_watchdog_trip_mid_run_is_an_event_and_is_rearmed(tmp_path, monkeypatch)
     # every trip the host saw (a trip during a reconnection is cleared by its DISARM) was re-armed
     seen = link["watchdog_trips"]
     assert 1 <= seen <= trips and link["rearms"] == seen and link["not_applied"] >= 3
+    checks = {c["name"]: c for c in s["checks"]}
+    assert not checks["link.rearms"]["passed"]          # the rig was vented meanwhile: the run fails
     ev = events(s)
     assert sum("device left ARMED" in e and "SAFE" in e for e in ev) == seen
     assert sum(e.startswith("re-arming after SAFE") for e in ev) == seen
@@ -299,7 +301,7 @@ def test_sigterm_on_a_serial_run_disarms_the_device(tmp_path):
         assert p.wait(timeout=60) == 130
     finally:
         st = emu.stop()
-    assert st["device_state"] == "DISARMED" and st["host_disconnects"] == 1
+    assert st["device_state"] == "DISARMED" and st["host_disconnects"] >= 1   # more if it reconnected
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "interrupted" and "SIGTERM" in s["reason"]
     assert s["timing"]["disarmed_on_exit"] is True
@@ -344,6 +346,8 @@ def test_a_100_ms_outage_is_reconnected_and_the_run_goes_on(tmp_path, monkeypatc
     assert s["status"] == "completed", s["reason"]
     link = s["link"]
     assert link["reconnects"] >= 1 and link["frames_lost"] >= 10
+    checks = {c["name"]: c for c in s["checks"]}
+    assert not checks["link.reconnects"]["passed"] and not checks["link.frames_lost_pct"]["passed"]
     ev = events(s)
     assert any(e.startswith("link lost after tick") for e in ev)
     assert any(e.startswith("reconnected after") and "same boot" in e for e in ev)

@@ -5,7 +5,8 @@ the commands the device did not apply when due, late commands, lost and duplicat
 frames, reconnections and re-arms.  Their limits live in the experiment file's
 ``[checks]`` (``link_not_applied_pct``, ``link_late_pct``, ``link_frames_lost_pct``,
 ``link_duplicates_pct``, ``link_reconnects``, ``link_rearms``); a run whose commands
-were not applied fails its checks.
+were not applied fails its checks.  A reconnection or a re-arm keeps the run going (and
+its record whole) but, by default (limit 0), fails it: the rig was vented meanwhile.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ LINK_CHECKS = (
     ("link.late_pct", "late_pct", "link_late_pct", 5.0),
     ("link.frames_lost_pct", "frames_lost_pct", "link_frames_lost_pct", 1.0),
     ("link.duplicates_pct", "duplicates_pct", "link_duplicates_pct", 1.0),
-    ("link.reconnects", "reconnects", "link_reconnects", 1),
-    ("link.rearms", "rearms", "link_rearms", 1),
+    ("link.reconnects", "reconnects", "link_reconnects", 0),
+    ("link.rearms", "rearms", "link_rearms", 0),
 )
 
 

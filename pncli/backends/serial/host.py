@@ -145,6 +145,7 @@ class SerialBackend(Backend):
         self._events: list[tuple[int, str]] = []
         self._in_run = False           # armed and confirmed once: commands are accounted
         self._run_first_seq: int | None = None
+        self._run_base: dict = dict(self._n)
         self._arm_wanted = False
         self.disarmed_on_exit: bool | None = None
         self.connected_seq: int | None = None
@@ -489,6 +490,7 @@ class SerialBackend(Backend):
             if not self._in_run:
                 self._in_run = True
                 self._run_first_seq = s.seq
+                self._run_base = dict(self._n)       # the link metrics count from here
             self._event(s.seq, f"armed at tick {s.seq} (STATUS OK, sample ARMED, command {s.applied_seq} applied)")
 
     def _settle_commands(self, s: Sample) -> None:
@@ -733,7 +735,7 @@ class SerialBackend(Backend):
         (sequence gaps), ``duplicates``, ``reconnects``, ``rearms``, ``watchdog_trips``;
         and the percentages the checks use.
         """
-        n = self._n
+        n = {k: v - self._run_base.get(k, 0) for k, v in self._n.items()}
         ticks = 0 if self._run_first_seq is None or self._last_seq is None else self._last_seq - self._run_first_seq + 1
         cmds = n["commands_run"]
         pct = (lambda a, b: 100.0 * a / b if b else 0.0)
