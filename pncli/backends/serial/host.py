@@ -709,7 +709,7 @@ class SerialBackend(Backend):
         if self._obs is not None and not self._answered:
             lat = now - self._obs[1]
             self._latency.add(lat)
-            if lat > self.period_s:
+            if lat > self.period_s and not self.lockstep:   # a lock-step device waits for it
                 self._n["late_commands"] += 1
             self._answered = True
         self._cmd_for = seq
@@ -731,7 +731,8 @@ class SerialBackend(Backend):
         ``ticks`` device ticks spanned; ``commands`` sent; ``not_applied`` commands the
         device reported it did not apply when due (``applied_seq``, section 7.1: late,
         lost, or sent while not armed), ``unverified`` those whose tick's sample was lost;
-        ``late`` commands written more than one period after their sample; ``frames_lost``
+        ``late`` commands written more than one period after their sample (a real-time
+        device only: a lock-step one waits for the command); ``frames_lost``
         (sequence gaps), ``duplicates``, ``reconnects``, ``rearms``, ``watchdog_trips``;
         and the percentages the checks use.
         """
