@@ -68,7 +68,8 @@ def run(seconds: float, seed: int = 0, tcp: bool = False, rt_priority: int = 0) 
             port = emu.stdout.readline().strip()
             if not port:
                 raise RuntimeError("emulator did not start: " + emu.stderr.read())
-            backend = SerialBackend(port)
+            # the loop below handles trips and link losses itself and counts them: no budget
+            backend = SerialBackend(port, max_rearms=1_000_000, max_reconnects=0)
             backend.connect()
             t_end = time.perf_counter() + seconds
             n = 0
