@@ -75,7 +75,9 @@ class Backend(abc.ABC):
     """A rig, real or simulated (LeRobot-style device class).
 
     Use as a context manager: ``connect()`` on entry, ``disconnect()`` (which vents every
-    valve) on exit, whatever happened inside.
+    valve) on exit, whatever happened inside.  A run calls :meth:`arm` for its first
+    sample; a hardware backend reports what the device did meanwhile (ARM confirmed, a
+    watchdog trip, a reconnection) through :meth:`pop_events`.
     """
 
     name: str = "abstract"
@@ -83,7 +85,7 @@ class Backend(abc.ABC):
 
     @abc.abstractmethod
     def connect(self) -> None:
-        """Open the device and arm it (valves still vented until the first command)."""
+        """Open the device (valves vented; :meth:`arm` arms it)."""
 
     @abc.abstractmethod
     def disconnect(self) -> None:
