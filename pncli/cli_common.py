@@ -11,6 +11,8 @@ import sys
 
 import click
 
+from pncli.errors import exit_code_of
+
 __all__ = ["common_run_options", "Progress", "progress_factory", "execute_run", "report_run", "emit_json",
            "SEED", "exit_code_of", "worst_exit_code", "sweep_exit_code"]
 
@@ -86,17 +88,6 @@ def execute_run(name, as_json, overrides=None, **kw) -> dict:
                       calibration=kw.get("calibration"), sensor_calibration=kw.get("sensor_calibration"),
                       progress=not as_json and _interactive(), force=bool(kw.get("force", False)))
     return run_experiment(cls, opts, progress_factory(f"{name:>18s}"))
-
-
-def exit_code_of(summary: dict) -> int:
-    """The exit code a run's summary means: 0 completed with every check passed; 1 completed
-    and a check failed; 3 stopped for safety or by a fault; 130 interrupted."""
-    status = summary.get("status")
-    if status == "completed":
-        return 0 if all(c.get("passed") for c in summary.get("checks", [])) else 1
-    if status == "interrupted":
-        return 130
-    return 3
 
 
 def worst_exit_code(codes) -> int:

@@ -3,12 +3,12 @@
 Exit codes (README, ``pncli --help``): 0 every check passed; 1 the run completed and a
 check failed; 2 bad input or a device that cannot be reached (:class:`PncliError`);
 3 stopped for safety or by a fault with a finalised record (:class:`RunAborted`,
-:class:`RunFault`); 130 interrupted.
+:class:`RunFault`, :class:`DeviceFault`); 130 interrupted.
 """
 
 __all__ = ["PncliError", "ConfigError", "KinematicsError", "RunAborted", "SimulationDiverged",
-           "RecordWriteFailed", "RunFault", "EXIT_OK", "EXIT_CHECK_FAILED", "EXIT_BAD_INPUT",
-           "EXIT_FAULT", "EXIT_INTERRUPTED"]
+           "RecordWriteFailed", "RunFault", "DeviceFault", "EXIT_OK", "EXIT_CHECK_FAILED", "EXIT_BAD_INPUT",
+           "EXIT_FAULT", "EXIT_INTERRUPTED", "exit_code_of"]
 
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
@@ -49,3 +49,20 @@ class RunFault(PncliError):
     """A run stopped by a fault the summary could not fully report (a full disk): exit 3."""
 
     exit_code = EXIT_FAULT
+
+
+class DeviceFault(RunAborted):
+    """The device did not do what it was asked (ARM refused or unconfirmed, watchdog trips
+    beyond the re-arm budget, disarmed mid-run): a safety stop, the record is finalised."""
+
+
+def exit_code_of(summary: dict) -> int:
+    """The exit code a run's summary means: 0 completed with every check passed; 1 completed
+    and a check failed (the link checks of a serial run among them); 3 stopped for safety or by
+    a fault; 130 interrupted."""
+    status = summary.get("status")
+    if status == "completed":
+        return EXIT_OK if all(c.get("passed") for c in summary.get("checks", [])) else EXIT_CHECK_FAILED
+    if status == "interrupted":
+        return EXIT_INTERRUPTED
+    return EXIT_FAULT

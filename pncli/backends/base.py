@@ -75,7 +75,9 @@ class Backend(abc.ABC):
     """A rig, real or simulated (LeRobot-style device class).
 
     Use as a context manager: ``connect()`` on entry, ``disconnect()`` (which vents every
-    valve) on exit, whatever happened inside.
+    valve) on exit, whatever happened inside.  A run calls :meth:`arm` for its first
+    sample; a hardware backend reports what the device did meanwhile (ARM confirmed, a
+    watchdog trip, a reconnection) through :meth:`pop_events`.
     """
 
     name: str = "abstract"
@@ -83,7 +85,7 @@ class Backend(abc.ABC):
 
     @abc.abstractmethod
     def connect(self) -> None:
-        """Open the device and arm it (valves still vented until the first command)."""
+        """Open the device (valves vented; :meth:`arm` arms it)."""
 
     @abc.abstractmethod
     def disconnect(self) -> None:
@@ -96,6 +98,18 @@ class Backend(abc.ABC):
     @abc.abstractmethod
     def send_action(self, duties: np.ndarray) -> AppliedCommand:
         """Queue 6 duty ratios in [0, 1] for the next tick; return what will be applied."""
+
+    def arm(self) -> SensorSample:
+        """Arm the device and return the first sample of the armed run.
+
+        A simulated rig is armed from the start (its first sample); a hardware backend
+        returns only once the device has confirmed ARM and applied a command.
+        """
+        return self.get_observation()
+
+    def pop_events(self) -> list[tuple[int, str]]:
+        """Device events since the last call, ``(seq, text)`` (arming, trips, reconnections)."""
+        return []
 
     def ground_truth(self) -> dict | None:  # pragma: no cover - default
         """The simulator's truth at the last sample (record/evaluation only); None on hardware."""

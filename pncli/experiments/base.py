@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pncli.config.schema import build, load_toml
+from pncli.config.schema import build, load_toml, param
 from pncli.errors import ConfigError
 
-__all__ = ["Experiment", "ExperimentFile", "Check", "NoChecks", "load_experiment_file", "experiments_dir"]
+__all__ = ["Experiment", "ExperimentFile", "Check", "LinkChecks", "NoChecks", "load_experiment_file", "experiments_dir"]
 
 
 def experiments_dir() -> Path:
@@ -105,8 +105,22 @@ def load_experiment_file(path: Path, params_cls, overrides: dict | None = None,
 
 
 @dataclass(frozen=True)
-class NoChecks:
-    """An experiment without checks: its ``[checks]`` table must be empty."""
+class LinkChecks:
+    """The link-quality checks of a run on hardware (:mod:`pncli.experiments.link`); every
+    experiment's ``[checks]`` has them (a simulated run has no link and does not check them)."""
+
+    link_not_applied_pct: float = param(unit="%", min=0.0, max=100.0,
+                                        help="commands the device did not apply when due, % of ticks")
+    link_late_pct: float = param(unit="%", min=0.0, max=100.0, help="late commands, % of commands")
+    link_frames_lost_pct: float = param(unit="%", min=0.0, max=100.0, help="lost frames, % of frames")
+    link_duplicates_pct: float = param(unit="%", min=0.0, max=100.0, help="duplicated frames, % of frames")
+    link_reconnects: float = param(unit="1", min=0.0, max=1e6, help="reconnections (the rig vented meanwhile)")
+    link_rearms: float = param(unit="1", min=0.0, max=1e6, help="re-arms after a watchdog trip")
+
+
+@dataclass(frozen=True)
+class NoChecks(LinkChecks):
+    """An experiment without checks of its own: its ``[checks]`` table holds the link checks only."""
 
 
 class Experiment:

@@ -23,7 +23,7 @@ from pncli.compliance.contact import ContactEstimator
 from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, compliance_matrix, unit_vector
 from pncli.config.schema import param
 from pncli.errors import PncliError, RunAborted
-from pncli.experiments.base import Check, Experiment
+from pncli.experiments.base import Check, Experiment, LinkChecks
 from pncli.experiments.phases import (DisplayLawParams, lift_reference, require_identified_calibration, use_reference_model,
                                      use_servo_compensation)
 from pncli.plant.rig import FingerContact
@@ -71,7 +71,7 @@ def push_profile(p, t0: float):
 
 
 @dataclass(frozen=True)
-class ComplianceDisplayChecks:
+class ComplianceDisplayChecks(LinkChecks):
     """``[checks]`` of compliance-display."""
 
     alpha_err_deg: float = param(unit="deg", positive=True, max=180.0)

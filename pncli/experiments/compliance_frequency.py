@@ -18,7 +18,7 @@ from pncli.compliance.frequency import r_model
 from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, compliance_matrix
 from pncli.config.schema import param
 from pncli.errors import PncliError
-from pncli.experiments.base import Check, Experiment
+from pncli.experiments.base import Check, Experiment, LinkChecks
 from pncli.experiments.phases import (DisplayLawParams, lift_reference, require_identified_calibration, use_reference_model,
                                      use_servo_compensation)
 from pncli.plant.rig import FingerContact
@@ -46,7 +46,7 @@ class FreqParams(DisplayLawParams):
 
 
 @dataclass(frozen=True)
-class ComplianceFrequencyChecks:
+class ComplianceFrequencyChecks(LinkChecks):
     """``[checks]`` of compliance-frequency."""
 
     model_xyz_spread_db: float = param(unit="dB", positive=True, max=60.0,

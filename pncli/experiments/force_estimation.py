@@ -29,7 +29,7 @@ from pncli.config.schema import param
 from pncli.errors import PncliError
 from pncli.estimation.calibration import LINKS, resolve_calibration
 from pncli.estimation.link_force import DISCRETISATION, LinkForceEstimator
-from pncli.experiments.base import Check, Experiment
+from pncli.experiments.base import Check, Experiment, LinkChecks
 from pncli.experiments.identify import apply_link_force, check_link
 from pncli.experiments.phases import lift_reference
 
@@ -76,7 +76,7 @@ class ForceEstimationParams:
 
 
 @dataclass(frozen=True)
-class ForceEstimationChecks:
+class ForceEstimationChecks(LinkChecks):
     """``[checks]`` of force-estimation."""
 
     rms_err_pct_of_peak: float = param(unit="%", positive=True, max=100.0,

@@ -31,7 +31,7 @@ from pncli.estimation.calibration import LINKS, controller_fingerprint, geometry
 from pncli.estimation.frf import design_multisine, h1_periodic
 from pncli.estimation.impedance import PAPER_K_I, PAPER_T2_S, eq4_analytic, eq4_impedance, fit_eq17
 from pncli.estimation.link_force import link_velocity_error
-from pncli.experiments.base import Check, Experiment
+from pncli.experiments.base import Check, Experiment, LinkChecks
 from pncli.experiments.phases import lift_reference
 
 __all__ = ["Identify", "IdentifyParams", "apply_link_force", "check_link"]
@@ -77,7 +77,7 @@ class IdentifyParams:
 
 
 @dataclass(frozen=True)
-class IdentifyChecks:
+class IdentifyChecks(LinkChecks):
     """``[checks]`` of identify."""
 
     fit_vs_model_pct: float = param(unit="%", positive=True, max=100.0,

@@ -28,9 +28,11 @@ from pncli.backends.base import SAFE_DUTIES, LinkLost
 from pncli.config.presets import resolve_rig
 from pncli.control.params import ControllerParams, load_controller
 from pncli.control.position import PositionController
-from pncli.errors import PncliError, RunAborted
+from pncli.errors import PncliError, RunAborted, exit_code_of
 from pncli.experiments.base import experiments_dir, load_experiment_file
+from pncli.experiments.link import link_checks
 from pncli.experiments.session import Session
+from pncli.experiments.signals import interrupt_reason, terminate_as_interrupt
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant.params import load_rig
 
@@ -224,8 +226,14 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     ``progress_factory(total_ticks) -> context manager with .update(n)`` shows progress.
     Bad input, an output folder another run owns, a device that cannot be reached:
     :class:`PncliError` before anything exists.  A full disk: :class:`RunFault` after
-    the record is left as complete as the disk allowed.
+    the record is left as complete as the disk allowed.  SIGTERM and SIGHUP stop the run
+    as Ctrl-C does (:mod:`pncli.experiments.signals`).
     """
+    with terminate_as_interrupt() as term:
+        return _run_experiment(exp_cls, opts, progress_factory, term)
+
+
+def _run_experiment(exp_cls, opts: RunOptions, progress_factory, term) -> dict:
     prep = prepare_run(exp_cls, opts)
     ctx = prep.ctx
     backend = _make_backend(opts, ctx.rig)
@@ -248,12 +256,12 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     ctx.run_dir = run_dir
     ctx.backend = backend
     try:
-        return _run_in(prep, backend, run_dir, lock, progress_factory)
+        return _run_in(prep, backend, run_dir, lock, progress_factory, term)
     finally:
         lock.release()
 
 
-def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -> dict:
+def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, term) -> dict:
     from pncli.recorder import Recorder, open_record
     from pncli.errors import RunFault
     from pncli.validate import is_disk_full
@@ -320,12 +328,12 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -
                 backend.disconnect()   # vents every valve
             except Exception:  # noqa: BLE001
                 pass
-    except RunAborted as exc:
+    except RunAborted as exc:           # a safety stop (stroke, divergence, device fault)
         status, reason = "aborted", str(exc)
     except LinkLost as exc:
         status, reason = "aborted", f"link lost: {exc}"
-    except KeyboardInterrupt:
-        status, reason = "interrupted", "interrupted by the user (Ctrl-C)"
+    except KeyboardInterrupt as exc:    # Ctrl-C, SIGTERM, SIGHUP
+        status, reason = "interrupted", interrupt_reason(exc)
     except PncliError as exc:
         status, reason = "aborted", str(exc)
     except Exception as exc:  # a bug: still finalise the record, then re-raise
@@ -341,12 +349,15 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -
                                      "metrics": {}, "checks": []})
             raise
     finally:
+        term.hold()                     # a later signal must not cut the record short
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
     t_end = ctx.session.t_s if ctx.session else 0.0
     if rec.write_failure:
         return _finish_after_write_failure(rec, run_dir, rec_path, exp_cls.name, opts, t_end)
+    if ctx.session is not None:
+        ctx.session.write_events()           # device events of the last moments (refused ARM, trip, ...)
     if reason:
         rec.event(t_end, f"{status}: {reason}")
     rec.flush()
@@ -361,6 +372,10 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -
     except Exception as exc:  # noqa: BLE001
         if status == "completed":
             status, reason = "aborted", f"analysis failed: {type(exc).__name__}: {exc}"
+    link = backend.link_metrics() if hasattr(backend, "link_metrics") else None
+    if link is not None and status == "completed":
+        metrics = dict(metrics, link=link)
+        checks = list(checks) + link_checks(link, efile.checks)
     summary = {
         "experiment": exp_cls.name,
         "backend": opts.backend,
@@ -391,7 +406,11 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory) -
             summary["timing"] = backend.timing()
         except Exception:  # noqa: BLE001
             pass
+    if link is not None:
+        summary["link"] = link
+        summary["device_events"] = ctx.session.device_events if ctx.session else []
     summary.update(ctx.notes)
+    summary["exit_code"] = exit_code_of(summary)
     try:
         rec.finish(_finite(json.loads(json.dumps(summary, default=_json_default))), status=status, reason=reason)
     except Exception:  # noqa: BLE001 - the disk filled while finishing

@@ -10,6 +10,7 @@ session's :meth:`~pncli.recorder.Recorder.tick_writer`).
 
 from __future__ import annotations
 
+import copy
 import time
 from operator import attrgetter, itemgetter
 from typing import Callable
@@ -44,6 +45,15 @@ _command_values = attrgetter(*_COMMAND)
 _truth_pose, _truth_legs, _truth_external = (itemgetter(*names) for names in _TRUTH.values())
 
 
+def warm_up_controller(controller: PositionController) -> None:
+    """Step a deep copy of ``controller`` once on a rest reading (the original is untouched)."""
+    rest = SensorSample(seq=0, t_s=0.0, rod_m=np.zeros(6), pressure_Pa=np.zeros(6), force_N=0.0)
+    try:
+        copy.deepcopy(controller).step(rest, np.zeros(6), None)
+    except Exception:  # noqa: BLE001 - a warm-up must never stop a run
+        pass
+
+
 class Session:
     """Runs ticks and records them.
 
@@ -67,7 +77,9 @@ class Session:
         self.stroke_guard_m = stroke_guard_m
         self.sample: SensorSample | None = None
         self.t0_s: float | None = None
-        self.ticks = 0
+        self.seq0: int | None = None
+        self.exchanges = 0            # samples answered (fewer than ticks if frames were lost)
+        self.device_events: list[str] = []   # what the backend reported (arming, trips, reconnections)
         self.estimator = None         # object with .step(sample, out) -> dict for /estimate
         self.f_m_source = None        # callable() -> f_m for Eq. 11, or None
         self.on_tick: Callable | None = None
@@ -76,20 +88,45 @@ class Session:
 
     @property
     def t_s(self) -> float:
-        """Time since the session's first sample, s."""
+        """Time since the session's first sample, s (device ticks times the period)."""
         return 0.0 if self.sample is None else self.sample.t_s - self.t0_s
 
     def first(self) -> SensorSample:
-        self.sample = self.backend.get_observation()
-        self.t0_s = self.sample.t_s
+        """Arm the backend (the device confirms ARM) and take the session's first sample.
+
+        The controller is warmed up first on a throw-away copy: its first step costs tens
+        of ms (lazy initialisation), which on a rig would starve the device's watchdog
+        (3 periods) right after ARM.
+        """
+        warm_up_controller(self.ctl)
+        self.sample = self.backend.arm()
+        self.t0_s, self.seq0 = self.sample.t_s, self.sample.seq
+        self.write_events()
         return self.sample
 
-    def run(self, n_ticks: int, ref: Callable[[float], np.ndarray]) -> None:
-        """Advance ``n_ticks`` ticks with ``H_r = ref(t)`` (t since the session start, s)."""
+    @property
+    def ticks(self) -> int:
+        """Device ticks since the session's first sample."""
+        return 0 if self.sample is None else self.sample.seq - self.seq0
+
+    def write_events(self) -> None:
+        """Write the backend's device events (trips, re-arms, reconnections) on ``/events``."""
+        for _seq, text in self.backend.pop_events():
+            self.rec.event(self.t_s, text)
+            self.device_events.append(text)
+
+    def _ticks(self, n_ticks: int):
+        """Samples until ``n_ticks`` device ticks have passed: the length is simulated time,
+        whatever frames were lost on the way (one tick per sample on the simulator)."""
         if self.sample is None:
             self.first()
-        for _ in range(n_ticks):
-            s = self.sample
+        end = self.sample.seq + int(n_ticks)
+        while self.sample.seq < end:
+            yield self.sample
+
+    def run(self, n_ticks: int, ref: Callable[[float], np.ndarray]) -> None:
+        """Advance ``n_ticks`` device ticks with ``H_r = ref(t)`` (t since the session start, s)."""
+        for s in self._ticks(n_ticks):
             t = s.t_s - self.t0_s
             if not np.all(np.isfinite(s.rod_m)) or not np.all(np.isfinite(s.pressure_Pa)):
                 raise RunAborted(f"non-finite sensor reading at t = {t:.2f} s: valves vented")
@@ -110,11 +147,8 @@ class Session:
             self._advance()
 
     def run_duties(self, n_ticks: int, duties: Callable[[float], np.ndarray]) -> None:
-        """Open loop: advance ``n_ticks`` ticks applying ``duties(t)`` (no controller)."""
-        if self.sample is None:
-            self.first()
-        for _ in range(n_ticks):
-            s = self.sample
+        """Open loop: advance ``n_ticks`` device ticks applying ``duties(t)`` (no controller)."""
+        for s in self._ticks(n_ticks):
             t = s.t_s - self.t0_s
             applied = self.backend.send_action(np.asarray(duties(t), float))
             self._log_tick(s, t, applied)
@@ -123,10 +157,12 @@ class Session:
     def _advance(self) -> None:
         if self.rec.write_failure is not None:   # a full disk: stop at the first failed write
             raise RecordWriteFailed(f"record write failed at t = {self.t_s:.2f} s: {self.rec.write_failure}")
-        self.ticks += 1
-        if self.progress is not None:
-            self.progress(1)
+        self.exchanges += 1
+        prev = self.sample.seq
         self.sample = self.backend.get_observation()
+        if self.progress is not None:
+            self.progress(max(1, self.sample.seq - prev))
+        self.write_events()
 
     def _log_tick(self, s: SensorSample, t: float, applied, h_ref=None, out=None) -> None:
         """Record, in one call, what the device measured and was sent, the controller's

@@ -23,7 +23,7 @@ import numpy as np
 from pncli.config.schema import param
 from pncli.control.params import AXES
 from pncli.errors import PncliError
-from pncli.experiments.base import Check, Experiment
+from pncli.experiments.base import Check, Experiment, LinkChecks
 from pncli.experiments.phases import lift_reference, use_reference_model
 
 __all__ = ["StepResponse"]
@@ -43,7 +43,7 @@ class StepParams:
 
 
 @dataclass(frozen=True)
-class StepChecks:
+class StepChecks(LinkChecks):
     """``[checks]`` of step-response: limits per axis, % of the step."""
 
     rms_dev_pct: float = param(unit="%", positive=True, max=100.0, help="RMS of measured - Eq. 1 model")
