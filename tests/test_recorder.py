@@ -70,9 +70,13 @@ def test_round_trip_every_topic(tmp_path):
             p, f = rng.normal(size=3), rng.normal(size=3)
             rec.log_contact(t, p, f)
             contacts.append((p, f))
+            rec.event(t, f"event {k}")
     rd = open_record(path)
     assert not rd.truncated and rd.status == "completed"
-    assert set(rd.topics()) == set(TOPICS)
+    assert set(rd.topics()) == set(TOPICS) - {"/scene", "/legs"}  # no geometry record
+    ev = rd.table("/events")
+    assert ev["text"].tolist() == [f"event {k}" for k in range(20)]
+    np.testing.assert_allclose(ev["t_s"].to_numpy(), [0.01 * k for k in range(20)], atol=1e-9)
     for topic, rows in sent.items():
         df = rd.table(topic)
         assert len(df) == len(rows)
@@ -394,7 +398,7 @@ def test_sigint_never_tears_a_message_write(tmp_path):
                 for m in reader.iter_decoded_messages():
                     got[m.channel.topic].append(m.decoded_message)
             assert stats.message_count == len(got["/events"]) + len(got["/tf"])
-            assert [m.text for m in got["/events"]] == [str(k) for k in range(len(got["/events"]))]
+            assert [m.message for m in got["/events"]] == [str(k) for k in range(len(got["/events"]))]
             assert [m.translation.x for m in got["/tf"]] == [k * 1e-3 for k in range(len(got["/tf"]))]
             for topic, n in done.items():
                 assert n <= len(got[topic]) <= n + 1
@@ -554,10 +558,11 @@ def test_pose_encoding_matches_the_rotation_formula(tmp_path):
         for t, h in zip(times, poses):
             rec.log_pose(t, h)
         rec.log_pose(1e5 + 1, [0.0, 0.0, 0.0, np.inf, 0.0, 0.0])  # as numpy: a NaN rotation
-    msgs = list(open_record(path).messages("/tf"))
+    rd = open_record(path)
+    msgs = list(rd.messages("/tf"))
     for (t, msg), t_want, h in zip(msgs, times, poses):
-        want = FrameTransform()
-        want.timestamp.FromNanoseconds(round(t_want * 1e9))
+        want = FrameTransform()  # time stamp: wall clock, the record's origin + device time
+        want.timestamp.FromNanoseconds(rd.time_origin_ns + round(t_want * 1e9))
         assert (msg.timestamp.seconds, msg.timestamp.nanos) == (want.timestamp.seconds, want.timestamp.nanos)
         assert t == round(t_want * 1e9) * 1e-9
         assert (msg.parent_frame_id, msg.child_frame_id) == ("base", "platform")

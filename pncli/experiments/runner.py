@@ -136,12 +136,14 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     ctx.run_dir = run_dir
     ctx.backend = backend
     from pncli.recorder import Recorder, open_record
+    from pncli.recorder.metadata import provenance
 
     started = _dt.datetime.now(_dt.timezone.utc)
     meta = {
         "run": {"experiment": exp_cls.name, "backend": opts.backend, "seed": opts.seed,
                 "port": opts.port or "", "pncli_version": __version__, "git_revision": git_revision(),
-                "start_utc": started.isoformat(timespec="seconds"), "experiment_file": str(cfg_path)},
+                "start_utc": started.isoformat(timespec="seconds"), "experiment_file": str(cfg_path),
+                "rig_preset": Path(rig_path).stem, "rig_file": str(rig_path), **provenance()},
         "experiment": {"name": exp_cls.name, "parameters": dataclasses.asdict(efile.params),
                        "reference": efile.reference, "checks": efile.checks},
         "rig": rig.to_dict(),

@@ -89,3 +89,62 @@ def decode(data: dict[str, str]) -> dict:
             except ValueError:
                 pass
     return out
+
+
+def time_origin_ns(run: dict | None) -> int:
+    """Log time of device time 0 in a record, ns: ``log_time_origin_ns`` of its ``run``
+    record (format ``pncli.record/2``), 0 for older records (log time = device time)."""
+    try:
+        return int((run or {}).get("log_time_origin_ns", 0) or 0)
+    except (TypeError, ValueError):
+        return 0
+
+
+#: The distributions whose versions a record's stamp lists.
+STAMP_DEPENDENCIES = ("numpy", "scipy", "numba", "pandas", "matplotlib", "click", "mcap",
+                      "mcap-protobuf-support", "protobuf", "foxglove-sdk",
+                      "foxglove-schemas-protobuf", "rerun-sdk", "pyserial", "pyarrow")
+
+
+def _git(args: list[str], cwd) -> str | None:
+    import subprocess
+    try:
+        out = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout if out.returncode == 0 else None
+
+
+def provenance(argv: list[str] | None = None) -> dict:
+    """The reproducibility stamp of a run, for its ``run`` metadata record.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The command line (default ``sys.argv``).
+
+    Returns
+    -------
+    dict
+        ``git_sha`` (full, "" outside a git checkout), ``git_revision`` (short),
+        ``git_dirty`` (True when tracked files differ from the commit; None when unknown),
+        ``python``, ``platform``, ``dependencies`` (distribution -> version, "" when not
+        installed) and ``command_line`` (the arguments, a list).
+    """
+    import platform
+    import sys
+    from importlib import metadata as im
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    sha = (_git(["rev-parse", "HEAD"], here) or "").strip()
+    status = _git(["status", "--porcelain", "--untracked-files=no"], here) if sha else None
+    deps = {}
+    for name in STAMP_DEPENDENCIES:
+        try:
+            deps[name] = im.version(name)
+        except im.PackageNotFoundError:
+            deps[name] = ""
+    return {"git_sha": sha, "git_revision": sha[:7], "git_dirty": None if status is None else bool(status.strip()),
+            "python": platform.python_version(), "platform": platform.platform(),
+            "dependencies": deps, "command_line": list(sys.argv if argv is None else argv)}

@@ -73,6 +73,9 @@ class RecordReader:
                 self._by_topic.setdefault(ch.topic, []).append(m)
         self._tables: dict[str, pd.DataFrame] = {}
         self._decoders = DecoderFactory()
+        #: Log time of device time 0, ns (0 in ``pncli.record/1`` records, whose log times
+        #: are the device clock).
+        self.time_origin_ns: int = md.time_origin_ns(self.metadata.get("run"))
 
     # -- topics and messages --------------------------------------------------------
     def topics(self) -> list[str]:
@@ -94,7 +97,9 @@ class RecordReader:
         return out
 
     def messages(self, topic: str):
-        """Iterate ``(log_time_s, decoded protobuf message)`` of ``topic`` in log-time order.
+        """Iterate ``(device time s, decoded protobuf message)`` of ``topic`` in log-time order.
+
+        The device time is the message's log time less :attr:`time_origin_ns`.
 
         Raises
         ------
@@ -113,8 +118,14 @@ class RecordReader:
         if decode is None:
             raise PncliError(f"{self.path}: cannot decode {topic} "
                              f"(message encoding {ch.message_encoding!r})")
+        origin = self.time_origin_ns
         for m in raw:
-            yield m.log_time * 1e-9, decode(m.data)
+            yield (m.log_time - origin) * 1e-9, decode(m.data)
+
+    def log_times_ns(self, topic: str) -> np.ndarray:
+        """The MCAP log times of ``topic``'s messages, ns since the Unix epoch (wall clock
+        in ``pncli.record/2``), sorted."""
+        return np.sort(np.array([m.log_time for m in self._by_topic.get(topic, ())], dtype=np.int64))
 
     def table(self, topic: str) -> pd.DataFrame:
         """One row per message: ``t_s`` then one column per field (arrays as ``f_0..f_k``).

@@ -74,6 +74,7 @@ def recover(path, out=None) -> Path:
             channel_ids[cid] = w.register_channel(ch.topic, ch.message_encoding,
                                                   schema_ids.get(ch.schema_id, 0), dict(ch.metadata))
         end_ns = 0
+        origin_ns = md.time_origin_ns(md.decode(dict(next(r for r in s.metadata if r.name == "run").metadata)))
         for m in s.messages:
             if m.channel_id not in channel_ids:
                 continue
@@ -83,7 +84,7 @@ def recover(path, out=None) -> Path:
             end_ns = max(end_ns, m.log_time)
         w.flush()  # the last chunk goes before the summary record
         w.add_metadata("summary", md.encode({
-            "status": "interrupted", "reason": RECOVERED_REASON, "end_t_s": end_ns * 1e-9,
+            "status": "interrupted", "reason": RECOVERED_REASON, "end_t_s": (end_ns - origin_ns) * 1e-9 if end_ns else 0.0,
             "message_counts": counts, "recovered": True, "recovered_from": s.problem,
         }))
         w.finish()

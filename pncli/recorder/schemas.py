@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -31,7 +32,8 @@ _TYPE = {
 }
 assert set(_TYPE) == set(FIELD_TYPES)
 
-_FOXGLOVE_CLASSES = {"foxglove.FrameTransform": FrameTransform, "foxglove.SceneUpdate": SceneUpdate}
+_FOXGLOVE_CLASSES = {"foxglove.FrameTransform": FrameTransform, "foxglove.SceneUpdate": SceneUpdate,
+                     "foxglove.Log": Log}
 
 
 @dataclass(frozen=True)

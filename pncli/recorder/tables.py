@@ -5,7 +5,8 @@ One row per message; column ``t_s`` first (the message's ``t_s`` field, or its
 field ``f`` becomes ``f_0 .. f_{k-1}`` (shorter messages are padded with NaN).  Nested
 messages are flattened with ``_`` (``translation_x``), ``google.protobuf.Timestamp``
 becomes seconds.  The ``/contact`` topic (``foxglove.SceneUpdate``) is decoded to
-``t_s, point_m_0..2, force_N_0..2``.
+``t_s, point_m_0..2, force_N_0..2``; ``foxglove.Log`` (``/events``) to ``t_s, text, level,
+name``.  ``t_s`` from log times is device time (the reader subtracts the record's origin).
 """
 
 from __future__ import annotations
@@ -87,6 +88,17 @@ def contact_table(msgs: list, log_times_s: np.ndarray) -> pd.DataFrame:
     return pd.DataFrame(cols)
 
 
+_LEVELS = {0: "unknown", 1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
+
+
+def log_table(msgs: list, log_times_s: np.ndarray) -> pd.DataFrame:
+    """Table of ``foxglove.Log`` messages (``/events``): ``t_s``, ``text``, ``level``, ``name``."""
+    return pd.DataFrame({"t_s": np.asarray(log_times_s, dtype=float),
+                         "text": [m.message for m in msgs],
+                         "level": [_LEVELS.get(m.level, str(m.level)) for m in msgs],
+                         "name": [m.name for m in msgs]})
+
+
 def messages_to_table(topic: str, msgs: list, log_times_s: np.ndarray) -> pd.DataFrame:
     """Flatten decoded protobuf messages of one topic into a DataFrame.
 
@@ -103,6 +115,8 @@ def messages_to_table(topic: str, msgs: list, log_times_s: np.ndarray) -> pd.Dat
     """
     if topic == "/contact" and msgs and msgs[0].DESCRIPTOR.full_name == "foxglove.SceneUpdate":
         return contact_table(msgs, log_times_s)
+    if msgs and msgs[0].DESCRIPTOR.full_name == "foxglove.Log":
+        return log_table(msgs, log_times_s)
     if not msgs:
         return empty_table(topic)
     cols: dict = {}
@@ -116,6 +130,8 @@ def empty_table(topic: str) -> pd.DataFrame:
     """A table with no rows and the columns the spec declares for ``topic``."""
     if topic == "/contact":
         return contact_table([], np.zeros(0))
+    if topic == "/events":
+        return log_table([], np.zeros(0))
     cols: dict = {"t_s": np.zeros(0)}
     for name, ftype, comment in SPEC.get(topic, ("", []))[1]:
         if name == "t_s":

@@ -12,9 +12,12 @@ Types: ``"double"``, ``"repeated double"``, ``"int64"``, ``"uint32"``, ``"bool"`
 which readers use for empty topics and padding.  Arrays over the six links are in
 link order a..f.
 
-Two topics use Foxglove's well-known schemas instead (see :data:`FOXGLOVE`): ``/tf``
-(``foxglove.FrameTransform``, the platform pose) and ``/contact``
-(``foxglove.SceneUpdate`` holding one ``ArrowPrimitive``, the finger force).
+Five topics use Foxglove's well-known schemas instead (see :data:`FOXGLOVE`): ``/tf``
+(``foxglove.FrameTransform``, the platform pose), ``/contact``
+(``foxglove.SceneUpdate`` holding one ``ArrowPrimitive``, the finger force), ``/scene``
+and ``/legs`` (``foxglove.SceneUpdate``: the rig's outlines, letters and shell, and the
+legs, see :mod:`pncli.recorder.fox_scene`) and ``/events`` (``foxglove.Log``; records of
+format ``pncli.record/1`` have a ``pncli.Event`` there, ``t_s`` and ``text``).
 """
 
 from __future__ import annotations
@@ -86,16 +89,15 @@ SPEC: dict[str, tuple[str, list[tuple[str, str, str]]]] = {
         ("contact_point_m", "repeated double", "3: contact point, base frame, m"),
         ("link_force_N", "repeated double", "6: external force along each link a..f, N"),
     ]),
-    "/events": ("pncli.Event", [
-        ("t_s", "double", "device time, s"),
-        ("text", "string", "phase change, warning or abort reason"),
-    ]),
 }
 
 #: Topics with a Foxglove schema: topic -> message full name.
 FOXGLOVE: dict[str, str] = {
     "/tf": "foxglove.FrameTransform",
     "/contact": "foxglove.SceneUpdate",
+    "/scene": "foxglove.SceneUpdate",
+    "/legs": "foxglove.SceneUpdate",
+    "/events": "foxglove.Log",
 }
 
 #: Every topic a :class:`~pncli.recorder.Recorder` accepts.

@@ -372,7 +372,7 @@ def _pose_encoder(centre: float, parent: str, child: str):
     return encode
 
 
-def tick_writer(parts, last: list):
+def tick_writer(parts, last: list, origin_ns: int = 0):
     """Generate ``write(t_s, *values)``: several messages of one time in one call.
 
     Parameters
@@ -384,6 +384,9 @@ def tick_writer(parts, last: list):
         which creates the channel (at its first message) and returns its log function.
     last : list
         ``last[0]`` is kept at the largest log time so far, ns.
+    origin_ns : int
+        Log time of device time 0, ns (the record's wall-clock start): a message of
+        device time ``t_s`` is logged at ``origin_ns + round(t_s * 1e9)``.
 
     Returns
     -------
@@ -402,7 +405,7 @@ def tick_writer(parts, last: list):
     ValueError
         A name that is not a field of its message.
     """
-    encoding, logging, env = [], [], {"_last": last}
+    encoding, logging, env = [], [], {"_last": last, "_origin": int(origin_ns)}
     for i, (topic, codec, names, slot, open_channel) in enumerate(parts):
         unknown = [n for n in names if n not in codec.fields]
         if unknown:
@@ -418,7 +421,7 @@ def tick_writer(parts, last: list):
                         "        _ok = False",
                         "    if not _ok:",
                         "        _bad_time(t_s)",
-                        "    _ns = round(t_s * 1e9)",
+                        "    _ns = _origin + round(t_s * 1e9)",
                         *encoding, *logging]) + "\n"
     return _exec(source, env)["write"]
 

@@ -3,7 +3,9 @@
 One run = one MCAP file, chunked (zstd, ~256 KiB chunks) so that a writer killed with
 SIGKILL loses at most the chunk it was filling.  Every channel is protobuf-encoded
 with its ``FileDescriptorSet`` embedded as the schema.  Time stamps (``log_time`` and
-``publish_time``) are the device clock, ``t_s`` in ns.
+``publish_time``) are wall-clock UTC: the record's start (``log_time_origin_ns`` of the
+``run`` metadata record, taken when the :class:`Recorder` is made) plus the device time
+``t_s`` the pncli messages carry; the reader gives device time back.
 
 How a message is written, and why it is cheap (about 4 us a message in the simulated
 tick loop, against ~20 with the protobuf runtime and the pure-Python ``mcap`` writer;
@@ -45,9 +47,11 @@ from pathlib import Path
 import numpy as np
 
 from pncli import __version__
+from pncli.recorder import fox_scene
 from pncli.recorder import metadata as md
 from pncli.recorder import wire
 from pncli.recorder.rotations import quat_from_x_to
+from pncli.recorder.scene import geometry_from_metadata
 from pncli.recorder.schemas import TYPES, topic_type
 from pncli.recorder.topics import array_length
 
@@ -55,8 +59,13 @@ __all__ = ["Recorder", "STATUSES", "RECORD_FORMAT", "DEFAULT_CHUNK_SIZE"]
 
 #: Allowed final statuses of a run.
 STATUSES = ("completed", "interrupted", "aborted")
-#: Value of ``format`` in the ``run`` metadata record; readers check it.
-RECORD_FORMAT = "pncli.record/1"
+#: Value of ``format`` in the ``run`` metadata record; readers check it.  ``/2``: log
+#: times wall clock (``log_time_origin_ns`` + device time), ``/events`` a ``foxglove.Log``,
+#: ``/scene`` and ``/legs``; ``/1``: log times the device clock, ``/events`` a ``pncli.Event``.
+RECORD_FORMAT = "pncli.record/2"
+#: Device time between two ``/legs`` messages, s (25 Hz).
+LEGS_PERIOD_S = 0.04
+_LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 #: Uncompressed chunk size, bytes: a SIGKILL loses at most this much of the tail.
 DEFAULT_CHUNK_SIZE = 256 * 1024
 #: zstd level of the chunks (level 1: 1.4x faster than the default 3, 1 % larger files).
@@ -181,6 +190,12 @@ class Recorder:
         Chunk compression (default zstd).
     arrow_m_per_N : float, optional
         Length of the ``/contact`` arrow per newton of force, m/N (default 5 mm/N).
+    legs_period_s : float, optional
+        Device time between two ``/legs`` messages, s (default 40 ms); 0 logs them with
+        every pose.  ``/scene`` and ``/legs`` are written only when ``metadata`` has a
+        usable ``geometry`` record.
+    time_origin_ns : int, optional
+        Log time of device time 0, ns since the Unix epoch (default: now, wall clock).
 
     Notes
     -----
@@ -193,7 +208,8 @@ class Recorder:
 
     def __init__(self, path, metadata: dict | None = None, attachments: dict | None = None, *,
                  centre_height_m: float = 0.0, chunk_size: int = DEFAULT_CHUNK_SIZE,
-                 compression: str = "zstd", arrow_m_per_N: float = 0.005):
+                 compression: str = "zstd", arrow_m_per_N: float = 0.005,
+                 legs_period_s: float = LEGS_PERIOD_S, time_origin_ns: int | None = None):
         import foxglove
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
@@ -211,6 +227,8 @@ class Recorder:
         self._last = [0]  # largest log time so far, ns
         self._pose = None  # the /tf writer of log_pose, once bound
         self._contact = None
+        self._origin_ns = int(time.time_ns() if time_origin_ns is None else time_origin_ns)
+        self._last[0] = self._origin_ns
         comp = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
         if compression not in comp:
             raise ValueError(f"compression must be zstd, lz4 or none, got {compression!r}")
@@ -218,7 +236,9 @@ class Recorder:
         run = dict(meta.pop("run", {}) or {})
         run.setdefault("format", RECORD_FORMAT)
         run.setdefault("pncli_version", __version__)
-        run.setdefault("created_utc", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+        run.setdefault("created_utc", _dt.datetime.fromtimestamp(
+            self._origin_ns * 1e-9, _dt.timezone.utc).isoformat(timespec="seconds"))
+        run["log_time_origin_ns"] = self._origin_ns
         records = {"run": md.encode(run)}
         for name, record in meta.items():
             if name == "summary":
@@ -226,6 +246,10 @@ class Recorder:
             if not isinstance(record, dict):
                 raise TypeError(f"metadata record {name!r} must be a dict, got {type(record).__name__}")
             records[str(name)] = md.encode(record)
+        geom = geometry_from_metadata(meta)
+        self._legs = None if geom is None else fox_scene.LegsEncoder(geom, self.centre_height_m)
+        self._legs_period_ns = round(float(legs_period_s) * 1e9)
+        self._legs_next = [0]  # log time of the next /legs message, ns
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._foxglove = foxglove
         self._file = _RecordFile(self.path)
@@ -248,6 +272,8 @@ class Recorder:
                 self._writer.attach(log_time=0, create_time=now, name=str(name), media_type=media,
                                     data=bytes(data))
             self._writer.flush()  # the metadata and attachments reach the OS before any data
+            if geom is not None:
+                self._put("/scene", self._origin_ns, fox_scene.static_scene(geom, self._origin_ns))
         except BaseException:
             self._file.close()
             raise
@@ -324,7 +350,26 @@ class Recorder:
         """
         parts = [(topic, self._tick_codec(topic), tuple(names), self._slot(topic),
                   partial(self._open, topic)) for topic, names in messages]
-        return wire.tick_writer(parts, self._last)
+        write = wire.tick_writer(parts, self._last, self._origin_ns)
+        topics = [topic for topic, _ in messages]
+        if self._legs is None or "/tf" not in topics:
+            return write
+        return self._with_legs(write, topics.index("/tf"))
+
+    def _with_legs(self, write, i: int):
+        """``write`` followed, every :attr:`_legs_period_ns`, by ``/legs`` from the pose
+        of its ``i``-th message (``/tf``)."""
+        nxt, period, origin, encode = self._legs_next, self._legs_period_ns, self._origin_ns, self._legs.encode
+        put = self._put
+
+        def write_with_legs(t_s, *values):
+            write(t_s, *values)
+            ns = origin + round(t_s * 1e9)
+            if ns >= nxt[0] and values[i] is not None:
+                nxt[0] = ns + period
+                put("/legs", ns, encode(ns, values[i][0]))
+        write_with_legs.__doc__ = write.__doc__
+        return write_with_legs
 
     def log(self, topic: str, t_s: float, **fields) -> None:
         """Log one message on a pncli topic.
@@ -344,6 +389,12 @@ class Recorder:
         ValueError
             Unknown topic or field, value of the wrong type, negative time.
         """
+        if topic == "/events":  # a foxglove.Log: log("/events", t_s, text=..., level=...)
+            unknown = set(fields) - {"text", "level"}
+            if unknown or not isinstance(fields.get("text"), str):
+                raise ValueError(f"/events: fields text (str) and level, got {fields!r}")
+            self.event(t_s, **fields)
+            return
         codec = CODECS.get(topic)
         if codec is None:
             if topic in TYPES:
@@ -353,7 +404,7 @@ class Recorder:
             data = codec.encode(t_s, **fields)
         except (TypeError, ValueError, OverflowError, struct.error) as e:
             raise ValueError(f"{topic}: {e}") from None
-        self._put(topic, round(t_s * 1e9), data)
+        self._put(topic, self._origin_ns + round(t_s * 1e9), data)
 
     def log_pose(self, t_s: float, h) -> None:
         """Log the platform pose on ``/tf`` (``foxglove.FrameTransform``, ``base`` -> ``platform``).
@@ -409,7 +460,7 @@ class Recorder:
             arrow.shaft_diameter = 0.0015
             arrow.color.r, arrow.color.g, arrow.color.b, arrow.color.a = 0.9, 0.15, 0.1, 1.0
         ent = msg.entities[0]
-        ns = round(t_s * 1e9)
+        ns = self._origin_ns + round(t_s * 1e9)
         ent.timestamp.FromNanoseconds(ns)
         ent.metadata[0].value = json.dumps(p.tolist())
         ent.metadata[1].value = json.dumps(f.tolist())
@@ -427,9 +478,36 @@ class Recorder:
         arrow.shaft_length = length - head
         self._put("/contact", ns, msg.SerializeToString())
 
-    def event(self, t_s: float, text: str) -> None:
-        """Log a text event on ``/events`` (phase change, warning, abort reason)."""
-        self.log("/events", t_s, text=str(text))
+    def event(self, t_s: float, text: str, level: str | None = None) -> None:
+        """Log a text event on ``/events`` as a ``foxglove.Log`` (phase change, warning, abort reason).
+
+        Parameters
+        ----------
+        t_s : float
+            Device time, s; the log time is the record's origin plus it, and the message
+            keeps it as ``file = "device_time_ms"``, ``line`` = device time in ms.
+        text : str
+            The message.
+        level : {"debug", "info", "warning", "error", "fatal"}, optional
+            Default ``warning`` for a text starting with ``aborted``, ``interrupted`` or
+            ``warning``, else ``info``.
+        """
+        try:
+            ok = 0.0 <= t_s < _T_MAX
+        except TypeError:
+            ok = False
+        if not ok:
+            raise _bad_time(t_s)
+        text = str(text)
+        if level is None:
+            level = "warning" if text.lower().startswith(("aborted", "interrupted", "warning")) else "info"
+        if level not in _LOG_LEVELS:
+            raise ValueError(f"level must be one of {', '.join(_LOG_LEVELS)}, got {level!r}")
+        ns = self._origin_ns + round(t_s * 1e9)
+        msg = TYPES["/events"].cls(level=_LOG_LEVELS[level], message=text, name="pncli",
+                                   file="device_time_ms", line=min(round(t_s * 1e3), 2**32 - 1))
+        msg.timestamp.FromNanoseconds(ns)
+        self._put("/events", ns, msg.SerializeToString())
 
     def flush(self) -> None:
         """Close the chunk being filled and hand it to the OS (costs compression ratio).
@@ -472,7 +550,7 @@ class Recorder:
                 record.update(summary or {})
                 record["status"] = status
                 record["reason"] = str(reason)
-                record.setdefault("end_t_s", self._last[0] * 1e-9)
+                record.setdefault("end_t_s", (self._last[0] - self._origin_ns) * 1e-9)
                 record.setdefault("message_counts", {t: s[0] for t, s in self._slots.items() if s[0]})
                 encoded = md.encode(record)
                 self._writer.flush()  # the last chunk goes before the summary record
