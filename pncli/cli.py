@@ -7,6 +7,7 @@ traceback.  ``pncli run EXPERIMENT`` follows the run contract of
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -256,40 +257,94 @@ def _experiment_of_record(log):
     return path, rd, cls(ef)
 
 
+_FIG_FORMAT = click.option("--format", "fig_format", type=click.Choice(["png", "pdf", "svg"]), default="png",
+                           show_default=True, help="Format of the figures.")
+_DPI = click.option("--dpi", type=click.FloatRange(min=1), default=None,
+                    help="Resolution of raster figures, dots per inch (default 110).")
+
+
 @cli.command()
 @click.argument("log")
 @click.option("--out", type=click.Path(), default=None, help="Folder for the figures (default: beside the record).")
-def plot(log, out):
+@_FIG_FORMAT
+@_DPI
+def plot(log, out, fig_format, dpi):
     """Regenerate every figure of a run from its record alone (no re-simulation).
 
     LOG is a record.mcap or its run folder.  A hardware run and a simulated run give
     the same figures; the figures a run writes are made by this same code.
     """
+    from pncli.plotting.style import output
     path, rd, exp = _experiment_of_record(log)
     out_dir = Path(out) if out else path.parent
     out_dir.mkdir(parents=True, exist_ok=True)
-    for f in exp.figures(rd, out_dir):
-        click.echo(f"figure: {f}")
+    with output(fig_format, dpi):
+        for f in exp.figures(rd, out_dir):
+            click.echo(f"figure: {f}")
+
+
+def _run_label(path, rd) -> str:
+    return f"{rd.metadata.get('run', {}).get('backend', '?')}, {Path(path).parent.name}"
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
 
 
 @cli.command()
 @click.argument("log_a")
 @click.argument("log_b")
 @click.option("--out", type=click.Path(), default=".", show_default=True, help="Folder for the overlay figures.")
-def compare(log_a, log_b, out):
-    """Overlay two runs of the same experiment (say sim against rig), from their records."""
+@click.option("--json", "as_json", is_flag=True, help="Print both runs' metrics, checks and differences as JSON.")
+@_FIG_FORMAT
+@_DPI
+def compare(log_a, log_b, out, as_json, fig_format, dpi):
+    """Two runs of the same experiment (say sim against rig): both runs' metrics and checks,
+    their differences (B - A), and overlay figures where the experiment has them."""
+    import inspect
+    from pncli.experiments.compare import compare_summary
+    from pncli.plotting.style import output
     pa, ra, ea = _experiment_of_record(log_a)
     pb, rb, eb = _experiment_of_record(log_b)
     if ea.name != eb.name:
         raise PncliError(f"cannot compare a {ea.name} run with a {eb.name} run")
-    label_b = f"{rb.metadata.get('run', {}).get('backend', 'B')}, {pb.parent.name}"
-    Path(out).mkdir(parents=True, exist_ok=True)
-    try:
-        figs = ea.figures(ra, Path(out), others=[(label_b, rb)])
-    except TypeError:
-        raise PncliError(f"{ea.name} has no overlay figures yet") from None
+    label_a, label_b = _run_label(pa, ra), _run_label(pb, rb)
+    if label_a == label_b:
+        label_a, label_b = f"A: {label_a}", f"B: {label_b}"
+    (ma, ca), (mb, cb) = ea.analyse(ra), eb.analyse(rb)
+    doc = compare_summary(label_a, label_b, ra.metadata.get("run", {}), rb.metadata.get("run", {}), ma, mb,
+                          [c.to_dict() for c in ca], [c.to_dict() for c in cb])
+    figs = []
+    params = inspect.signature(ea.figures).parameters
+    if "others" in params:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        kw = {"label": label_a} if "label" in params else {}
+        with output(fig_format, dpi):
+            figs = [str(f) for f in ea.figures(ra, Path(out), others=[(label_b, rb)], **kw)]
+    doc["figures"] = figs
+    if as_json:
+        from pncli.recorder.metadata import to_jsonable
+        click.echo(json.dumps(to_jsonable(doc), indent=2))
+        return
+    click.echo(f"A: {label_a} ({pa})")
+    click.echo(f"B: {label_b} ({pb})")
+    rows = [("metric", "A", "B", "B - A", "B/A - 1")]
+    for name, d in doc["differences"].items():
+        rel = "-" if d["b_over_a_pct"] is None else f"{d['b_over_a_pct']:+.3g} %"
+        rows.append((name, _fmt(d["a"]), _fmt(d["b"]), _fmt(d["b_minus_a"]), rel))
+    rows.append(("checks passed", f"{doc['a']['checks_passed']}/{doc['a']['checks_total']}",
+                 f"{doc['b']['checks_passed']}/{doc['b']['checks_total']}", "", ""))
+    widths = [max(len(r[i]) for r in rows) for i in range(5)]
+    for r in rows:
+        click.echo("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
     for f in figs:
         click.echo(f"figure: {f}")
+    if not figs:
+        click.echo(f"note: {ea.name} has no overlay figures", err=True)
 
 
 def _register_optional():

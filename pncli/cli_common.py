@@ -35,6 +35,10 @@ def common_run_options(f):
         click.option("--sensor-calibration", type=click.Path(), default=None,
                      help="Serial backend: counts -> SI calibration file."),
         click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout (quiet)."),
+        click.option("--format", "fig_format", type=click.Choice(["png", "pdf", "svg"]), default="png",
+                     show_default=True, help="Format of the figures."),
+        click.option("--dpi", type=click.FloatRange(min=1, min_open=False), default=None,
+                     help="Resolution of raster figures, dots per inch (default 110)."),
     ]
     for o in reversed(opts):
         f = o(f)
@@ -68,7 +72,7 @@ def execute_run(name, as_json, overrides=None, **kw) -> dict:
                       backend=kw.get("backend", "sim"), port=kw.get("port"), seed=kw.get("seed", 0),
                       out=kw.get("out"), rig=kw.get("rig"), controller=kw.get("controller"),
                       calibration=kw.get("calibration"), sensor_calibration=kw.get("sensor_calibration"),
-                      progress=not as_json)
+                      progress=not as_json, fig_format=kw.get("fig_format") or "png", dpi=kw.get("dpi"))
     return run_experiment(cls, opts, progress_factory(f"{name:>18s}"))
 
 

@@ -178,11 +178,12 @@ class ComplianceFrequency(Experiment):
         return metrics, checks
 
     def figures(self, reader, out_dir: Path, others=()):
-        from pncli.plotting.style import new_figure, save
+        from pncli.plotting.style import legend_outside, measured_on, new_figure, save
         meas = self._measured(reader)
         f = np.logspace(-2, np.log10(5.0), 300)
         model, K = self._model(reader, f)
-        fig, axs = new_figure(1, 1, w=6.0, h_per_row=3.6)
+        fig, axs = new_figure(1, 1, w=8.4, h_per_row=3.6)
+        measured = measured_on(reader.metadata.get("run", {}))
         ax = axs[0, 0]
         g = self.p.servo_compensation
         paper = self._model(reader, f, gamma=0.0)[0] if g > 0 else {}
@@ -194,10 +195,10 @@ class ComplianceFrequency(Experiment):
                             label=f"{a}: the paper's Eq. 11 (model)")
             if a in meas:
                 ax.semilogx(self.p.freqs_hz, 20 * np.log10(np.abs(meas[a]) / K[i]), "o", color=f"C{i}", ms=5,
-                            label=f"{a}: measured on the rig")
+                            label=f"{a}: {measured}")
         ax.set_xlabel("frequency [Hz]")
         ax.set_ylabel("|R| / static gain [dB]")
         ax.set_title(f"Fig. 7: frequency characteristic of R, K_d = {self.p.kd_N_per_mm:g} N/mm, "
                      f"K_x:K_y:K_z = 1:1:4 (K_x = {K[0] / 1e3:.2f} N/mm)", fontsize=8)
-        ax.legend(fontsize=7, ncol=2)
+        legend_outside(ax)
         return [Path(save(fig, Path(out_dir) / "fig7_R_frequency.png"))]

@@ -61,19 +61,19 @@ class OpenLoop(Experiment):
                 "pressure_max_Pa": float(pr.max())}, []
 
     def figures(self, reader, out_dir: Path):
-        from pncli.plotting.style import new_figure, save
+        from pncli.plotting.style import legend_outside, new_figure, save
         s = reader.table("/sensors")
         t = s["t_s"].to_numpy()
         rods = reader.array("/sensors", "rod_m") * 1e3
         pr = reader.array("/sensors", "pressure_Pa") / 1e3
         du = reader.array("/command", "duties")
-        fig, axs = new_figure(3, 1, w=6.4, h_per_row=1.9, sharex=True)
+        fig, axs = new_figure(3, 1, w=7.2, h_per_row=1.9, sharex=True)
         for k, name in enumerate("abcdef"):
             axs[0, 0].plot(t, rods[:, k], lw=1, label=name)
             axs[1, 0].plot(t, pr[:, k], lw=1)
             axs[2, 0].step(t, du[:, k], where="post", lw=1)
         axs[0, 0].set_ylabel("rod displacement [mm]")
-        axs[0, 0].legend(ncol=6, fontsize=7, loc="upper left")
+        legend_outside(axs[0, 0], title="link")
         axs[1, 0].set_ylabel("pressure, gauge [kPa]")
         axs[2, 0].set_ylabel("duty ratio [-]")
         axs[2, 0].set_xlabel("time [s]")

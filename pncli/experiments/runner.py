@@ -51,6 +51,8 @@ class RunOptions:
     sensor_calibration: Path | None = None
     logs_dir: Path = Path("logs")
     progress: bool = True
+    fig_format: str = "png"
+    dpi: float | None = None
 
 
 @dataclass
@@ -242,7 +244,9 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     figs = []
     if status == "completed" and reader is not None:
         # the same messages the analysis read: the figures need no second pass over the file
-        figs = [str(p) for p in exp.figures(reader, run_dir)]
+        from pncli.plotting.style import output
+        with output(opts.fig_format, opts.dpi):
+            figs = [str(p) for p in exp.figures(reader, run_dir)]
     summary["figures"] = figs
     _write_summary(run_dir, summary)
     return json.loads(json.dumps(summary, default=_json_default))

@@ -137,9 +137,10 @@ class StepResponse(Experiment):
             checks.append(Check(f"{a}.max_cross_coupling_pct", cross, lim.get("max_cross_coupling_pct", 5.0)))
         return metrics, checks
 
-    def figures(self, reader, out_dir: Path, others=()):
-        """Fig. 8 from the record; ``others`` = ``[(label, reader)]`` overlays further runs."""
+    def figures(self, reader, out_dir: Path, others=(), label=None):
+        """Fig. 8 from the record; ``others`` = ``[(label, reader)]`` overlays further runs,
+        ``label`` names this one."""
         from pncli.plotting.step_response import plot_fig8
         segs_o = [(lab, self._segments(rd)) for lab, rd in others]
         return plot_fig8(self._segments(reader), self.p, Path(out_dir), reader.metadata.get("run", {}),
-                         segs_o, prefix="compare_" if others else "")
+                         segs_o, prefix="compare_" if others else "", label=label)

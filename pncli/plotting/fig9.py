@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from pncli.estimation.impedance import PAPER_K_I, PAPER_T2_S, eq4_impedance, eq17_impedance
-from pncli.plotting.style import new_figure, plt, save
+from pncli.plotting.style import legend_outside, new_figure, plt, save
 
 __all__ = ["plot_fig9a", "plot_fig9b"]
 
@@ -36,7 +36,7 @@ def plot_fig9a(r: dict, out_dir: Path, run: dict, p) -> Path:
         curves.insert(2, (eq17_impedance(fd, cal.K_i, cal.T2_s, cal.T1_s), "C2-", 0.9,
                           f"Eq. 17 fitted {f.min():g}-{p.cal_fmax_hz:g} Hz (calibration): K_i {cal.K_i:.3g}, "
                           f"T_2 {cal.T2_s:.3g} s ({cal.rms_db:.2g} dB rms)"))
-    fig, axs = plt.subplots(3, 1, figsize=(6.4, 7.0), sharex=True, gridspec_kw={"height_ratios": [3, 2, 1]},
+    fig, axs = plt.subplots(3, 1, figsize=(9.6, 7.0), sharex=True, gridspec_kw={"height_ratios": [3, 2, 1]},
                             layout="constrained")
     for I, style, lw, lab in curves:
         axs[0].loglog(fd, np.abs(I), style, lw=lw, label=lab)
@@ -56,7 +56,7 @@ def plot_fig9a(r: dict, out_dir: Path, run: dict, p) -> Path:
     axs[2].set_ylim(min(0.8, float(np.min(r["coh"])) - 0.02), 1.01)
     axs[2].set_ylabel("coherence")
     axs[2].set_xlabel("frequency [Hz]")
-    axs[0].legend(fontsize=6.5, loc="upper right")
+    legend_outside(axs[0], fontsize=6.5)
     fig.suptitle(f"Fig. 9(a) impedance of link {p.link}: multisine {p.rms_N:g} N rms, {r['F'].size * r['dt']:.0f} s "
                  f"analysed — backend {run.get('backend', '?')}, seed {run.get('seed', '?')}", fontsize=8.5)
     return Path(save(fig, Path(out_dir) / "fig9a_impedance.png"))
@@ -65,7 +65,7 @@ def plot_fig9a(r: dict, out_dir: Path, run: dict, p) -> Path:
 def plot_fig9b(segs: dict, out_dir: Path, run: dict, cal: dict, link: str) -> Path:
     """Write ``fig9b_force_estimation.png``: Eq. 3 estimate (solid) vs the sensor (dotted)."""
     names = [n for n in ("push", "sine") if n in segs]
-    fig, axs = new_figure(len(names), 1, w=6.4, h_per_row=2.3)
+    fig, axs = new_figure(len(names), 1, w=7.6, h_per_row=2.3)
     for ax, n in zip(axs[:, 0], names):
         s = segs[n]
         ax.plot(s["t"], s["sensor"], "k:", lw=1.6, label="force sensor")
@@ -74,7 +74,7 @@ def plot_fig9b(segs: dict, out_dir: Path, run: dict, cal: dict, link: str) -> Pa
         ax.set_title(f"{s['title']}: rms error {s['rms_err_pct_of_peak']:.3g} % of peak, lag {s['lag_ms']:.3g} ms",
                      fontsize=8, loc="left")
     axs[-1, 0].set_xlabel("time [s]")
-    axs[0, 0].legend(fontsize=8, loc="upper right")
+    legend_outside(axs[0, 0], fontsize=8)
     src = "calibration " + Path(cal.get("path") or "").name if cal.get("source") == "identified" else \
         "Eq. 17 fitted to Eq. 4 of the controller"
     fig.suptitle(f"Fig. 9(b) force estimation — I_mp: {src} (K_i {cal['K_i']:.3g}, T_2 {cal['T2_s']:.3g} s, "
