@@ -236,16 +236,21 @@ def test_logs_lists_runs_and_recovers(tmp_path):
     assert {r["status"] for r in json.loads(text)} == {"completed", "interrupted"}
 
 
-@pytest.mark.parametrize("fmt", ["csv", "parquet"])
-def test_export_tables_equal_the_reader(demo, tmp_path, fmt):
-    code, text = _invoke("export", demo, "--format", fmt, "--out", tmp_path / "x")
+@pytest.mark.parametrize("fmt,names", [("csv", "units"), ("parquet", "units"), ("csv", "record")])
+def test_export_tables_equal_the_reader(demo, tmp_path, fmt, names):
+    from pncli.recorder.units import named
+    code, text = _invoke("export", demo, "--format", fmt, "--out", tmp_path / "x", "--names", names)
     assert code == 0, text
     rd = open_record(demo)
+    units = json.loads((tmp_path / "x" / "units.json").read_text())
     for topic in rd.topics():
         f = tmp_path / "x" / f"{topic.strip('/').replace('/', '_')}.{fmt}"
         back = pd.read_csv(f) if fmt == "csv" else pd.read_parquet(f)
         want = rd.table(topic)
+        if names == "units":
+            want = named(topic, want)[0]
         assert list(back.columns) == list(want.columns)
+        assert set(units[f.name]) == set(want.columns)
         num = want.select_dtypes("number").columns
         np.testing.assert_array_equal(back[num].to_numpy(float), want[num].to_numpy(float))
     meta = json.loads((tmp_path / "x" / "metadata.json").read_text())
@@ -286,3 +291,61 @@ def test_replay_connect_streams_to_a_running_viewer(demo, tmp_path):
     finally:
         os.killpg(server.pid, signal.SIGKILL)
         server.wait()
+
+
+def test_export_names_and_units(demo, tmp_path):
+    import pyarrow.parquet as pq
+    code, text = _invoke("export", demo, "--format", "parquet", "--out", tmp_path / "x")
+    assert code == 0, text
+    rd = open_record(demo)
+    t = pq.read_table(tmp_path / "x" / "controller.parquet")
+    assert t.schema.field("h_x_m").metadata == {b"unit": b"m"}
+    assert t.schema.field("h_ref_yaw_rad").metadata == {b"unit": b"rad"}
+    np.testing.assert_array_equal(t.column("h_roll_rad").to_numpy(), rd.array("/controller", "h")[:, 3])
+    s = pq.read_table(tmp_path / "x" / "sensors.parquet")
+    np.testing.assert_array_equal(s.column("pressure_c_Pa").to_numpy(), rd.array("/sensors", "pressure_Pa")[:, 2])
+    assert s.schema.field("pressure_c_Pa").metadata == {b"unit": b"Pa"}
+    assert s.schema.metadata[b"pncli.topic"] == b"/sensors"
+
+
+def test_export_window_and_topics(demo, tmp_path):
+    code, text = _invoke("export", demo, "--out", tmp_path / "x", "--start", "0.5", "--end", "1.0",
+                         "--topics", "/sensors,/tf", "--json")
+    assert code == 0, text
+    doc = json.loads(text)
+    assert set(doc["rows"]) == {"/sensors", "/tf"}
+    back = pd.read_csv(tmp_path / "x" / "sensors.csv")
+    t = open_record(demo).table("/sensors")["t_s"].to_numpy()
+    assert len(back) == ((t >= 0.5 - 1e-9) & (t <= 1.0 + 1e-9)).sum() == doc["rows"]["/sensors"]
+    assert back["t_s"].min() >= 0.5 - 1e-9 and back["t_s"].max() <= 1.0 + 1e-9
+    assert not (tmp_path / "x" / "command.csv").exists()
+    code, text = _invoke("export", demo, "--out", tmp_path / "y", "--topics", "/nope")
+    assert code == 2 and text.startswith("error: no topic /nope")
+    code, text = _invoke("export", demo, "--out", tmp_path / "y", "--start", "2", "--end", "1")
+    assert code == 2 and text.startswith("error: ")
+
+
+def test_info_json_lists_topics_metadata_and_checks(tmp_path):
+    from pncli.recorder.metadata import provenance
+    path = tmp_path / "r.mcap"
+    rec = write_demo_record(path, seconds=1.0, finish=False)
+    rec.finish({"checks": [{"name": "rms_pct", "value": 1.0, "limit": 5.0, "op": "<", "passed": True},
+                           {"name": "lag_ms", "value": 9.0, "limit": 5.0, "op": "<", "passed": False}]})
+    code, text = _invoke("info", path, "--json")
+    assert code == 0, text
+    info = json.loads(text)
+    rd = open_record(path)
+    by = {t["topic"]: t for t in info["topics"]}
+    assert set(by) == set(rd.topics())
+    for topic, t in by.items():
+        assert t["count"] == rd.message_count(topic)
+    assert by["/sensors"]["schema"] == "pncli.SensorSample"
+    assert by["/sensors"]["rate_hz"] == pytest.approx(100.0, rel=1e-6)
+    assert info["duration_s"] == pytest.approx(info["end_t_s"] - info["start_t_s"])
+    assert info["checks_total"] == 2 and info["checks_passed"] == 1
+    assert info["run"]["experiment"] == "demo"
+    code, text = _invoke("info", path)
+    assert code == 0 and "/sensors" in text and "[FAIL] lag_ms" in text
+    stamp = provenance(["pncli", "run", "x"])
+    assert stamp["command_line"] == ["pncli", "run", "x"]
+    assert stamp["git_dirty"] in (True, False, None) and "numpy" in stamp["dependencies"]

@@ -1,4 +1,4 @@
-"""Click commands of the recorder: ``replay``, ``logs`` (with ``logs recover``), ``export``.
+"""Click commands of the recorder: ``replay``, ``logs`` (with ``logs recover``), ``export``, ``info``.
 
 Register them on the main group::
 
@@ -20,7 +20,7 @@ from pncli.errors import PncliError
 from pncli.recorder.reader import open_record
 from pncli.recorder.runs import list_runs, resolve_record
 
-__all__ = ["replay_command", "logs_group", "recover_command", "export_command", "COMMANDS"]
+__all__ = ["replay_command", "logs_group", "recover_command", "export_command", "info_command", "COMMANDS"]
 
 
 def _open(log):
@@ -28,6 +28,24 @@ def _open(log):
     if rd.truncated:
         click.echo(f"warning: {rd.warning}", err=True)
     return rd
+
+
+def _window_options(f):
+    """``--start``, ``--end`` (device time, s) and ``--topics`` of export and replay."""
+    f = click.option("--topics", default=None, metavar="T1,T2,...",
+                     help="Only these topics (comma separated, e.g. /sensors,/tf).")(f)
+    f = click.option("--end", "end_s", type=float, default=None, metavar="S",
+                     help="Only messages up to this device time, s.")(f)
+    f = click.option("--start", "start_s", type=float, default=None, metavar="S",
+                     help="Only messages from this device time on, s.")(f)
+    return f
+
+
+def _window(rd, start_s, end_s, topics):
+    if start_s is None and end_s is None and topics is None:
+        return rd
+    names = None if topics is None else [t.strip() for t in topics.split(",") if t.strip()]
+    return rd.view(start_s, end_s, names)
 
 
 @click.command("replay")
@@ -38,13 +56,14 @@ def _open(log):
 @click.option("--save", "save", metavar="OUT.rrd", default=None, help="Write an .rrd file instead.")
 @click.option("--speed", type=float, default=1.0, show_default=True,
               help="Device seconds per wall second for --spawn/--connect (0 = as fast as possible).")
-def replay_command(log, spawn, connect, save, speed):
+@_window_options
+def replay_command(log, spawn, connect, save, speed, start_s, end_s, topics):
     """Replay the record LOG in rerun: the rig in 3-D and its time series."""
     if sum([bool(spawn), connect is not None, save is not None]) > 1:
         raise PncliError("replay: use only one of --spawn, --connect, --save")
     if speed < 0:
         raise PncliError(f"replay: --speed must be >= 0, got {speed}")
-    rd = _open(log)
+    rd = _window(_open(log), start_s, end_s, topics)
     from pncli.recorder.replay import replay  # rerun is heavy: import on use
     notes = replay(rd, spawn=spawn, connect=connect, save=save, speed=speed)
     for n in notes:
@@ -103,15 +122,42 @@ def recover_command(log, out):
 @click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default="csv", show_default=True)
 @click.option("--out", "out_dir", default=None, metavar="DIR",
               help="Output folder (default: <folder of LOG>/export).")
-def export_command(log, fmt, out_dir):
-    """Export every topic of the record LOG as one table per topic."""
+@click.option("--names", type=click.Choice(["units", "record"]), default="units", show_default=True,
+              help="Column names: per element with the unit last (h_x_m, rod_a_m) or the record's (h_0, rod_m_0).")
+@_window_options
+@click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
+def export_command(log, fmt, out_dir, names, start_s, end_s, topics, as_json):
+    """Export the topics of the record LOG as one table per topic (units in the column
+    names, and as Parquet field metadata)."""
     from pncli.recorder.export import export_record
     path = resolve_record(log)
-    rd = _open(path)
+    rd = _window(_open(path), start_s, end_s, topics)
     out = out_dir if out_dir is not None else path.parent / "export"
-    files = export_record(rd, out, fmt)
-    click.echo(f"wrote {len(files)} files to {out}")
+    files = export_record(rd, out, fmt, names)
+    if as_json:
+        click.echo(json.dumps({"out": str(out), "format": fmt, "names": names,
+                               "start_s": start_s, "end_s": end_s,
+                               "rows": {t: rd.message_count(t) for t in rd.topics()},
+                               "files": [str(f) for f in files]}, indent=2))
+    else:
+        click.echo(f"wrote {len(files)} files to {out}")
+
+
+@click.command("info")
+@click.argument("log")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
+def info_command(log, as_json):
+    """What the record LOG holds: topics (schema, count, rate), time range, the run's
+    metadata (experiment, backend, rig, seed, version, git sha and dirty flag,
+    dependency versions, command line) and its checks."""
+    from pncli.recorder.info import format_info, record_info
+    from pncli.recorder.metadata import to_jsonable
+    info = record_info(_open(log))
+    if as_json:
+        click.echo(json.dumps(to_jsonable(info), indent=2))
+    else:
+        click.echo(format_info(info))
 
 
 #: The commands to register on the main group.
-COMMANDS = [replay_command, logs_group, export_command]
+COMMANDS = [replay_command, logs_group, export_command, info_command]

@@ -170,6 +170,41 @@ class RecordReader:
                              f"(columns: {', '.join(df.columns)})")
         return df[[c for _, c in cols]].to_numpy(dtype=float)
 
+    def view(self, start_s: float | None = None, end_s: float | None = None,
+             topics=None) -> "RecordReader":
+        """The same record restricted to device times in ``[start_s, end_s]`` and to ``topics``.
+
+        Parameters
+        ----------
+        start_s, end_s : float, optional
+            Device time window, s (None: no bound).
+        topics : iterable of str, optional
+            Topics to keep (None: all).
+
+        Raises
+        ------
+        PncliError
+            A topic that is not in the record, or ``end_s < start_s``.
+        """
+        import copy
+        if start_s is not None and end_s is not None and end_s < start_s:
+            raise PncliError(f"--end ({end_s:g} s) is before --start ({start_s:g} s)")
+        keep = None
+        if topics is not None:
+            keep = list(dict.fromkeys(topics))
+            missing = [t for t in keep if t not in self._by_topic]
+            if missing:
+                raise PncliError(f"no topic {', '.join(missing)} in {self.path} "
+                                 f"(topics: {', '.join(self.topics())})")
+        lo = None if start_s is None else self.time_origin_ns + round(float(start_s) * 1e9)
+        hi = None if end_s is None else self.time_origin_ns + round(float(end_s) * 1e9)
+        out = copy.copy(self)
+        out._by_topic = {t: [m for m in ms if (lo is None or m.log_time >= lo) and (hi is None or m.log_time <= hi)]
+                         for t, ms in self._by_topic.items() if keep is None or t in keep}
+        out._by_topic = {t: ms for t, ms in out._by_topic.items() if ms}
+        out._tables = {}
+        return out
+
     def __repr__(self) -> str:
         flag = ", truncated" if self.truncated else ""
         return f"RecordReader({str(self.path)!r}, status={self.status!r}{flag})"
