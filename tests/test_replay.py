@@ -349,3 +349,29 @@ def test_info_json_lists_topics_metadata_and_checks(tmp_path):
     stamp = provenance(["pncli", "run", "x"])
     assert stamp["command_line"] == ["pncli", "run", "x"]
     assert stamp["git_dirty"] in (True, False, None) and "numpy" in stamp["dependencies"]
+
+
+def test_replay_tares_the_estimate_and_colours_each_series(tmp_path):
+    from pncli.recorder.replay import build_streams, tare_time
+    path = tmp_path / "t.mcap"
+    rec = write_demo_record(path, seconds=1.0, finish=False)
+    rec.event(0.6, "tared: the estimate is the external force from here")
+    rec.finish()
+    rd = open_record(path)
+    assert tare_time(rd) == pytest.approx(0.6)
+    static, streams, _ = build_streams(rd)
+    est = next(s for s in streams if s.entity == "plots/force/estimated")
+    assert est.t_s.min() >= 0.6 - 1e-9
+    lines = dict(static)
+    for entity in ("plots/hand/x", "plots/links", "plots/pressure"):
+        colours = lines[entity].colors.as_arrow_array().to_pylist()
+        assert len(set(colours)) == len(colours) > 1, entity
+    hand = lines["plots/hand/x"].colors.as_arrow_array().to_pylist()
+    truth = lines["plots/hand/x/truth"].colors.as_arrow_array().to_pylist()
+    assert truth[0] not in hand
+    # the hand vector in mm: the series is the record's metres times 1000
+    x = next(s for s in streams if s.entity == "plots/hand/x")
+    col = x.make(slice(10, 11))[0]
+    h_x, h_ref_x, _ = np.asarray(col.as_arrow_array().flatten())
+    assert h_x == pytest.approx(rd.array("/controller", "h")[10, 0] * 1e3, rel=1e-12) and h_x != 0
+    assert h_ref_x == pytest.approx(rd.array("/controller", "h_ref")[10, 0] * 1e3, rel=1e-12)

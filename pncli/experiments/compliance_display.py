@@ -157,6 +157,7 @@ class ComplianceDisplay(Experiment):
         s.rec.event(s.t_s, "tare of the static load")
         s.run(int(round(p.tare_s / cp.period_s)), ref)
         est.end_tare()
+        s.rec.event(s.t_s, "tared: the estimate is the external force from here")
         ctl.set_compliance(compliance_matrix(self._K(math.pi / 2)))
         use_servo_compensation(ctx, p.servo_compensation, p.compensation_filter_s, self._cal.K_i)
         plant = getattr(ctx.backend, "plant", None)

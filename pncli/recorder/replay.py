@@ -14,12 +14,18 @@ Entities::
     world/platform/shell     wire hemisphere (static, platform frame)
     world/legs               6 line strips base joint -> platform joint, over time
     world/contact            contact point and force arrow, over time
-    plots/hand/<x..yaw>      h, h_ref, h_model (and h_true from /truth/pose)
-    plots/links              rod displacements a..f, m
+    plots/hand/<x..yaw>      h, h_ref, h_model (and h_true from /truth/pose), mm or deg
+    plots/links              rod displacements a..f, mm
     plots/pressure           chamber pressures a..f, gauge, kPa
-    plots/duties             PWM duties a..f
+    plots/duties             PWM duties a..f, 0..1
     plots/force              sensed, estimated (and true) force, N
     events                   /events as a text log
+
+Every series of a plot has its own colour (the links' a..f those of the legs); the
+estimated force is shown from the record's tare on (the last event whose text starts
+with "tare"), as the figures show it: before, the estimator still carries the static
+load.  ``--start/--end/--topics`` of ``pncli replay`` act on the record
+(:meth:`~pncli.recorder.RecordReader.view`) before anything is built.
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ from pncli.recorder.reader import RecordReader
 from pncli.recorder.scene import (geometry_from_metadata, hemisphere_wire, leg_segments,
                                   pose_track)
 
-__all__ = ["TIMELINE", "Stream", "build_streams", "blueprint", "send", "replay"]
+__all__ = ["TIMELINE", "Stream", "build_streams", "blueprint", "send", "replay", "tare_time"]
 
 #: Name of the rerun timeline (duration, s).
 TIMELINE = "device_time"
@@ -45,6 +51,13 @@ LINKS = "abcdef"
 HAND = ("x", "y", "z", "roll", "pitch", "yaw")
 _LEG_COLOURS = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25],
                          [0, 130, 200], [245, 130, 48], [145, 30, 180]], dtype=np.uint8)
+#: Colours of the hand-vector series: measured, reference, model, true.
+_HAND_COLOURS = {"h": [31, 119, 180], "h_ref": [110, 110, 110], "h_model": [255, 127, 14],
+                 "h_true": [44, 160, 44]}
+_FORCE_COLOURS = {"sensed": [20, 20, 20], "estimated": [31, 119, 180], "true": [214, 39, 40]}
+#: Hand-vector components: name, unit shown, scale from the record's SI unit.
+_HAND_UNITS = [("x", "mm", 1e3), ("y", "mm", 1e3), ("z", "mm", 1e3),
+               ("roll", "deg", 180 / np.pi), ("pitch", "deg", 180 / np.pi), ("yaw", "deg", 180 / np.pi)]
 
 
 @dataclass
@@ -56,13 +69,19 @@ class Stream:
     make: Callable[[slice], list]
 
 
-def _series(rd, entity, topic, field, names, scale=1.0, static=()):
-    """A Scalars stream of ``field`` (``(n, k)``) plus its static SeriesLines."""
+def _series(rd, entity, topic, field, names, scale=1.0, static=(), colors=None, since_s=None):
+    """A Scalars stream of ``field`` (``(n, k)``) plus its static SeriesLines (from
+    ``since_s`` on, when given)."""
     if not rd.message_count(topic):
         return None
     arr = rd.array(topic, field) * scale
     t = rd.table(topic)["t_s"].to_numpy(float)
-    static.append((entity, rr.SeriesLines(names=list(names[:arr.shape[1]]))))
+    if since_s is not None:
+        keep = t >= since_s
+        arr, t = arr[keep], t[keep]
+    k = arr.shape[1]
+    kw = {} if colors is None else {"colors": np.asarray(colors, dtype=np.uint8)[:k]}
+    static.append((entity, rr.SeriesLines(names=list(names[:k]), **kw)))
     return Stream(entity, t, lambda sl, a=arr: [*rr.Scalars.columns(scalars=a[sl])])
 
 
@@ -134,26 +153,32 @@ def build_streams(rd: RecordReader) -> tuple[list[tuple[str, object]], list[Stre
         df = rd.table("/controller")
         t = df["t_s"].to_numpy(float)
         srcs = [n for n in ("h", "h_ref", "h_model") if f"{n}_5" in df.columns]
-        for i, c in enumerate(HAND):
-            arr = np.stack([df[f"{n}_{i}"].to_numpy(float) for n in srcs], axis=1)
-            static.append((f"plots/hand/{c}", rr.SeriesLines(names=srcs)))
+        for i, (c, _unit, sc) in enumerate(_HAND_UNITS):
+            arr = np.stack([df[f"{n}_{i}"].to_numpy(float) * sc for n in srcs], axis=1)
+            static.append((f"plots/hand/{c}", rr.SeriesLines(
+                names=srcs, colors=np.array([_HAND_COLOURS[n] for n in srcs], dtype=np.uint8))))
             streams.append(Stream(f"plots/hand/{c}", t, lambda sl, a=arr: [
                 *rr.Scalars.columns(scalars=a[sl])]))
     if rd.message_count("/truth/pose"):
         h = rd.array("/truth/pose", "h")
         t = rd.table("/truth/pose")["t_s"].to_numpy(float)
-        for i, c in enumerate(HAND[:h.shape[1]]):
-            static.append((f"plots/hand/{c}/truth", rr.SeriesLines(names=["h_true"])))
-            streams.append(Stream(f"plots/hand/{c}/truth", t, lambda sl, a=h[:, i]: [
+        for i, (c, _unit, sc) in enumerate(_HAND_UNITS[:h.shape[1]]):
+            static.append((f"plots/hand/{c}/truth", rr.SeriesLines(
+                names=["h_true"], colors=np.array([_HAND_COLOURS["h_true"]], dtype=np.uint8))))
+            streams.append(Stream(f"plots/hand/{c}/truth", t, lambda sl, a=h[:, i] * sc: [
                 *rr.Scalars.columns(scalars=a[sl])]))
-    for s in (_series(rd, "plots/links", "/sensors", "rod_m", LINKS, static=static),
-              _series(rd, "plots/pressure", "/sensors", "pressure_Pa", LINKS, 1e-3, static),
-              _series(rd, "plots/duties", "/command", "duties", LINKS, static=static),
-              _series(rd, "plots/force/sensed", "/sensors", "force_N", ["sensed"], static=static),
-              _series(rd, "plots/force/estimated", "/estimate", "force_norm_N", ["estimated"],
-                      static=static),
+    tare = tare_time(rd)
+    est_name = "estimated" if tare is None else f"estimated, tared at {tare:.2f} s"
+    fc = _FORCE_COLOURS
+    for s in (_series(rd, "plots/links", "/sensors", "rod_m", LINKS, 1e3, static, _LEG_COLOURS),
+              _series(rd, "plots/pressure", "/sensors", "pressure_Pa", LINKS, 1e-3, static, _LEG_COLOURS),
+              _series(rd, "plots/duties", "/command", "duties", LINKS, static=static, colors=_LEG_COLOURS),
+              _series(rd, "plots/force/sensed", "/sensors", "force_N", ["sensed"], static=static,
+                      colors=[fc["sensed"]]),
+              _series(rd, "plots/force/estimated", "/estimate", "force_norm_N", [est_name],
+                      static=static, colors=[fc["estimated"]], since_s=tare),
               _series(rd, "plots/force/true", "/truth/external", "finger_force_N", ["true"],
-                      static=static)):
+                      static=static, colors=[fc["true"]])):
         if s is not None:
             streams.append(s)
     if rd.message_count("/events"):
@@ -164,14 +189,24 @@ def build_streams(rd: RecordReader) -> tuple[list[tuple[str, object]], list[Stre
     return static, streams, notes
 
 
+def tare_time(rd) -> float | None:
+    """Device time of the record's last event whose text starts with "tare" (the
+    estimator's tare, after which the estimate is the external force), or None."""
+    if not rd.message_count("/events"):
+        return None
+    ev = rd.table("/events")
+    hit = ev[ev["text"].astype(str).str.lower().str.startswith("tare")]
+    return float(hit["t_s"].iloc[-1]) if len(hit) else None
+
+
 def blueprint() -> rrb.Blueprint:
     """The layout: the rig in 3-D on the left, the time series on the right."""
-    hand = rrb.Grid(*[rrb.TimeSeriesView(origin=f"plots/hand/{c}", name=f"hand {c}")
-                      for c in HAND], grid_columns=3, name="hand vector")
+    hand = rrb.Grid(*[rrb.TimeSeriesView(origin=f"plots/hand/{c}", name=f"hand {c} ({u})")
+                      for c, u, _ in _HAND_UNITS], grid_columns=3, name="hand vector")
     rig = rrb.Grid(
-        rrb.TimeSeriesView(origin="plots/links", name="links (m)"),
+        rrb.TimeSeriesView(origin="plots/links", name="links (mm)"),
         rrb.TimeSeriesView(origin="plots/pressure", name="pressures (kPa gauge)"),
-        rrb.TimeSeriesView(origin="plots/duties", name="duties"),
+        rrb.TimeSeriesView(origin="plots/duties", name="duties (0..1)"),
         rrb.TimeSeriesView(origin="plots/force", name="force (N)"),
         grid_columns=2, name="rig")
     return rrb.Blueprint(
