@@ -118,6 +118,17 @@ class TimedRecorder:
         self.seconds += _perf() - t0
 
 
+def record_metadata(rig) -> dict:
+    """The metadata a run's record has that changes what is logged: ``run`` and
+    ``geometry`` (with it the recorder also writes ``/scene`` and ``/legs``)."""
+    from pncli.kinematics.geometry import StewartGeometry
+    g = StewartGeometry(rig.geometry, rig.cylinder.stroke_m)
+    return {"run": {"experiment": "benchmark"},
+            "geometry": {"base_joints_m": (g.base + [0, 0, g.centre_height_m]).tolist(),
+                         "platform_joints_m": g.plat.tolist(), "centre_height_m": g.centre_height_m,
+                         "shell_radius_m": rig.platform.shell_radius_m}}
+
+
 def run_loop(recorder, ticks: int, rig=None, cp=None) -> float:
     """Wall time of ``ticks`` simulated ticks logging to ``recorder``, s."""
     rig = rig if rig is not None else load_rig()
@@ -153,7 +164,8 @@ def measure(ticks: int = 1500, repeats: int = 7, compression: str = "zstd") -> d
             for what in order:  # plain loops
                 if what == "rec":
                     path = Path(d) / f"loop{r}.mcap"
-                    rec = Recorder(path, {"run": {"experiment": "benchmark"}}, compression=compression)
+                    rec = Recorder(path, record_metadata(rig), compression=compression,
+                                   centre_height_m=record_metadata(rig)["geometry"]["centre_height_m"])
                     loop_rec.append(run_loop(rec, ticks, rig, cp))
                     rec.finish()
                     size = path.stat().st_size
@@ -164,7 +176,7 @@ def measure(ticks: int = 1500, repeats: int = 7, compression: str = "zstd") -> d
                     loop_null.append(run_loop(NullRecorder(), ticks, rig, cp))
             for what in order:  # the same, timing each recorder call
                 if what == "rec":
-                    rec = Recorder(Path(d) / f"timed{r}.mcap", {"run": {"experiment": "benchmark"}},
+                    rec = Recorder(Path(d) / f"timed{r}.mcap", record_metadata(rig),
                                    compression=compression)
                     timed = TimedRecorder(rec)
                     run_loop(timed, ticks, rig, cp)

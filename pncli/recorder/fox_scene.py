@@ -28,6 +28,7 @@ import numpy as np
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from pncli.recorder.scene import Geometry, hemisphere_wire
+from pncli.recorder.wire import _keyed
 
 __all__ = ["LEG_COLOURS", "LINKS", "static_scene", "LegsEncoder", "legs_message"]
 
@@ -144,12 +145,16 @@ class LegsEncoder:
     def __init__(self, geom: Geometry, centre_height_m: float):
         self.geom = geom
         self.centre = float(centre_height_m)
-        self._plat = np.ascontiguousarray(geom.platform_joints_m, dtype=float)
+        plat = np.asarray(geom.platform_joints_m, dtype=float)
+        self._plat1 = np.ascontiguousarray(np.c_[plat, np.ones(6)])  # (6, 4): [p, 1] @ [R^T; t]
         pts = np.zeros(12, _POINT)
         pts["key"], pts["len"], pts["kx"], pts["ky"], pts["kz"] = 0x2A, 27, 0x09, 0x11, 0x19
-        base = np.asarray(geom.base_joints_m, float)
-        pts["x"][0::2], pts["y"][0::2], pts["z"][0::2] = base[:, 0], base[:, 1], base[:, 2]
-        self._pts = pts
+        pts["x"][0::2], pts["y"][0::2], pts["z"][0::2] = np.asarray(geom.base_joints_m, float).T
+        self._buf = bytearray(pts.tobytes())
+        # the bytes of the 6 platform joints' x, y, z (points 1, 3, .. 11) as a (6, 3, 8)
+        # byte view into the encoded points: one strided byte copy sets them all
+        self._top_bytes = np.ndarray((6, 3, 8), dtype=np.uint8, buffer=self._buf, offset=29 + 3,
+                                     strides=(58, 9, 1))
         # the parts of the line primitive that never change: type, pose, thickness, colours
         ref = legs_message(geom, 0, np.zeros((6, 3)))
         line = ref.entities[0].lines[0]
@@ -158,28 +163,33 @@ class LegsEncoder:
         colours = b"".join(b"\x3a" + _varint(len(c.SerializeToString())) + c.SerializeToString()
                            for c in line.colors)
         head_bytes = head.SerializeToString()
-        body_len = len(head_bytes) + pts.nbytes + len(colours)
+        body_len = len(head_bytes) + len(self._buf) + len(colours)
         self._line_head = b"\x5a" + _varint(body_len) + head_bytes
         self._colours = colours
         self._ids = b"\x12\x04base\x1a\x04legs"
+        self._fixed_len = len(self._ids) + len(self._line_head) + len(self._buf) + len(colours)
+        self._heads: dict[int, bytes] = {}
 
     def top(self, h) -> np.ndarray:
         """Platform joints in the base frame for hand vector ``h``, (6, 3) m."""
-        x, y, z, roll, pitch, yaw = np.asarray(h, dtype=float).reshape(6).tolist()
+        x, y, z, roll, pitch, yaw = (h.tolist() if h.__class__ is np.ndarray and h.shape == (6,)
+                                     else np.asarray(h, dtype=float).reshape(6).tolist())
         cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
         cy, sy = math.cos(yaw), math.sin(yaw)
-        R = np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                      [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                      [-sp, cp * sr, cp * cr]])
-        return self._plat @ R.T + (x, y, z + self.centre)
+        # [R^T; t], R = Rz(yaw) Ry(pitch) Rx(roll)
+        m = np.array((cy * cp, sy * cp, -sp,
+                      cy * sp * sr - sy * cr, sy * sp * sr + cy * cr, cp * sr,
+                      cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr,
+                      x, y, z + self.centre)).reshape(4, 3)
+        return self._plat1 @ m
 
     def encode(self, ns: int, h) -> bytes:
         """The ``/legs`` message at log time ``ns`` for hand vector ``h`` (m, rad)."""
-        top = self.top(h)
-        pts = self._pts
-        pts["x"][1::2], pts["y"][1::2], pts["z"][1::2] = top[:, 0], top[:, 1], top[:, 2]
+        self._top_bytes[...] = self.top(h).astype("<f8", copy=False).view(np.uint8).reshape(6, 3, 8)
         sec, nanos = divmod(ns, 1_000_000_000)
-        stamp = (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nanos) if nanos else b"")
-        ent = b"".join((b"\x0a", _varint(len(stamp)), stamp, self._ids, self._line_head,
-                        pts.tobytes(), self._colours))
-        return b"\x12" + _varint(len(ent)) + ent
+        stamp = (_keyed(0x08, sec) if sec else b"") + (_keyed(0x10, nanos) if nanos else b"")
+        head = self._heads.get(len(stamp))
+        if head is None:  # SceneUpdate.entities key, entity length, SceneEntity.timestamp key, length
+            n = len(stamp)
+            head = self._heads[n] = b"\x12" + _varint(2 + n + self._fixed_len) + bytes((0x0A, n))
+        return b"".join((head, stamp, self._ids, self._line_head, self._buf, self._colours))

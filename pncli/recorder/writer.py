@@ -249,7 +249,7 @@ class Recorder:
         geom = geometry_from_metadata(meta)
         self._legs = None if geom is None else fox_scene.LegsEncoder(geom, self.centre_height_m)
         self._legs_period_ns = round(float(legs_period_s) * 1e9)
-        self._legs_next = [0]  # log time of the next /legs message, ns
+        self._legs_next = [0.0]  # device time of the next /legs message, s
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._foxglove = foxglove
         self._file = _RecordFile(self.path)
@@ -359,14 +359,14 @@ class Recorder:
     def _with_legs(self, write, i: int):
         """``write`` followed, every :attr:`_legs_period_ns`, by ``/legs`` from the pose
         of its ``i``-th message (``/tf``)."""
-        nxt, period, origin, encode = self._legs_next, self._legs_period_ns, self._origin_ns, self._legs.encode
+        nxt, period, origin, encode = self._legs_next, self._legs_period_ns * 1e-9, self._origin_ns, self._legs.encode
         put = self._put
 
         def write_with_legs(t_s, *values):
             write(t_s, *values)
-            ns = origin + round(t_s * 1e9)
-            if ns >= nxt[0] and values[i] is not None:
-                nxt[0] = ns + period
+            if t_s >= nxt[0] and values[i] is not None:
+                nxt[0] = t_s + period - 1e-9
+                ns = origin + round(t_s * 1e9)
                 put("/legs", ns, encode(ns, values[i][0]))
         write_with_legs.__doc__ = write.__doc__
         return write_with_legs
