@@ -39,6 +39,13 @@ def common_run_options(f):
                      show_default=True, help="Format of the figures."),
         click.option("--dpi", type=click.FloatRange(min=1, min_open=False), default=None,
                      help="Resolution of raster figures, dots per inch (default 110)."),
+        click.option("--view", is_flag=True, help="Watch the run live in a spawned rerun viewer."),
+        click.option("--view-connect", default=None, metavar="URL",
+                     help="Watch the run live in a running rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy."),
+        click.option("--view-save", default=None, metavar="OUT.rrd",
+                     help="Stream the live view into an .rrd file as the run runs."),
+        click.option("--foxglove", "foxglove_server", default=None, metavar="[HOST:]PORT",
+                     help="Serve the run live to Foxglove (WebSocket, e.g. 8765 -> ws://127.0.0.1:8765)."),
     ]
     for o in reversed(opts):
         f = o(f)
@@ -72,7 +79,9 @@ def execute_run(name, as_json, overrides=None, **kw) -> dict:
                       backend=kw.get("backend", "sim"), port=kw.get("port"), seed=kw.get("seed", 0),
                       out=kw.get("out"), rig=kw.get("rig"), controller=kw.get("controller"),
                       calibration=kw.get("calibration"), sensor_calibration=kw.get("sensor_calibration"),
-                      progress=not as_json, fig_format=kw.get("fig_format") or "png", dpi=kw.get("dpi"))
+                      progress=not as_json, fig_format=kw.get("fig_format") or "png", dpi=kw.get("dpi"),
+                      view=bool(kw.get("view")), view_connect=kw.get("view_connect"),
+                      view_save=kw.get("view_save"), foxglove_server=kw.get("foxglove_server"))
     return run_experiment(cls, opts, progress_factory(f"{name:>18s}"))
 
 

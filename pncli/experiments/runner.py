@@ -15,6 +15,7 @@ import dataclasses
 import datetime as _dt
 import json
 import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,6 +54,10 @@ class RunOptions:
     progress: bool = True
     fig_format: str = "png"
     dpi: float | None = None
+    view: bool = False
+    view_connect: str | None = None
+    view_save: str | None = None
+    foxglove_server: str | None = None
 
 
 @dataclass
@@ -87,6 +92,32 @@ def new_run_dir(logs_dir: Path, name: str) -> Path:
         i += 1
         p = Path(f"{base}-{i}")
     return p
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    """``"[HOST:]PORT"`` -> ``(host, port)`` (host default 127.0.0.1)."""
+    host, sep, port = str(text).rpartition(":")
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise PncliError(f"--foxglove must be [HOST:]PORT with a port 1..65535, got {text!r}")
+    return (host if sep and host else "127.0.0.1"), int(port)
+
+
+def _open_viewer(opts: RunOptions, rig, geometry, name: str):
+    """The run's live view (:class:`pncli.recorder.live.LiveView`), or None when none is asked."""
+    asked = [o for o in ("view", "view_connect", "view_save") if getattr(opts, o)]
+    if not asked:
+        return None
+    if len(asked) > 1:
+        raise PncliError("use only one of --view, --view-connect, --view-save")
+    from pncli.recorder.live import open_live_view
+    from pncli.recorder.scene import Geometry
+    geom = Geometry(geometry.base + [0, 0, geometry.centre_height_m], geometry.plat, geometry.centre_height_m,
+                    float(rig.platform.shell_radius_m), np.zeros(3))
+    try:
+        return open_live_view(spawn=opts.view, connect=opts.view_connect, save=opts.view_save, geometry=geom,
+                              name=f"{name} {opts.backend} (live)")
+    except (RuntimeError, OSError, ValueError) as exc:
+        raise PncliError(f"live view: {' '.join(str(exc).split())}") from None
 
 
 def _make_backend(opts: RunOptions, rig):
@@ -132,6 +163,8 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     exp = exp_cls(efile)
     exp.validate(ctx)   # bad input stops here: nothing created yet
     cp = ctx.cp
+    foxglove_at = _host_port(opts.foxglove_server) if opts.foxglove_server else None
+    viewer = _open_viewer(opts, rig, geometry, exp_cls.name)
     backend = _make_backend(opts, rig)
     run_dir = Path(opts.out) if opts.out else new_run_dir(opts.logs_dir, exp_cls.name)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -167,6 +200,13 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
         attachments["calibration.toml"] = Path(opts.calibration).read_text()
     rec_path = run_dir / "record.mcap"
     rec = Recorder(rec_path, meta, attachments, centre_height_m=geometry.centre_height_m)
+    if foxglove_at is not None:
+        try:
+            rec.serve(*foxglove_at)
+        except Exception as exc:  # noqa: BLE001 - e.g. the port is taken
+            print(f"warning: no Foxglove live server on {opts.foxglove_server}: {exc}", file=sys.stderr)
+    if viewer is not None:
+        rec.event_listeners.append(viewer.event)
     controller = PositionController(cp, geometry)
     status, reason = "completed", ""
     wall0 = time.perf_counter()
@@ -176,6 +216,7 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
         session = Session(backend, controller, rec, progress=bar.update if bar else None,
                           stroke_m=rig.cylinder.stroke_m)
         ctx.session = session
+        session.viewer = viewer
         try:
             with backend:
                 exp.setup(ctx)
@@ -205,6 +246,12 @@ def run_experiment(exp_cls, opts: RunOptions, progress_factory=None) -> dict:
     finally:
         if bar is not None:
             bar.close()
+        if viewer is not None:
+            try:
+                viewer.close()
+                ctx.notes["live_view"] = viewer.stats()
+            except Exception as exc:  # noqa: BLE001 - the viewer went away: the run still counts
+                print(f"warning: live view: {exc}", file=sys.stderr)
     wall = time.perf_counter() - wall0
     if reason:
         rec.event(ctx.session.t_s if ctx.session else 0.0, f"{status}: {reason}")

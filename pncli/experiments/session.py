@@ -71,6 +71,8 @@ class Session:
         self.estimator = None         # object with .step(sample, out) -> dict for /estimate
         self.f_m_source = None        # callable() -> f_m for Eq. 11, or None
         self.on_tick: Callable | None = None
+        #: A live view (:class:`pncli.recorder.live.LiveView`) fed every tick, or None.
+        self.viewer = None
         self.wall_control_s = 0.0
         self._log = recorder.tick_writer(_TICK)
 
@@ -102,9 +104,11 @@ class Session:
             applied = self.backend.send_action(out.duties)
             est = self.estimator.step(s, out) if self.estimator is not None else None
             self.wall_control_s += time.perf_counter() - c0
-            self._log_tick(s, t, applied, h_ref, out)
+            truth = self._log_tick(s, t, applied, h_ref, out)
             if est is not None:
                 self.rec.log("/estimate", t, **est)
+            if self.viewer is not None:
+                self.viewer.tick(t, s, applied, h_ref, out, est, truth)
             if self.on_tick is not None:
                 self.on_tick(self, s, out)
             self._advance()
@@ -117,7 +121,9 @@ class Session:
             s = self.sample
             t = s.t_s - self.t0_s
             applied = self.backend.send_action(np.asarray(duties(t), float))
-            self._log_tick(s, t, applied)
+            truth = self._log_tick(s, t, applied)
+            if self.viewer is not None:
+                self.viewer.tick(t, s, applied, None, None, None, truth)
             self._advance()
 
     def _advance(self) -> None:
@@ -126,9 +132,10 @@ class Session:
             self.progress(1)
         self.sample = self.backend.get_observation()
 
-    def _log_tick(self, s: SensorSample, t: float, applied, h_ref=None, out=None) -> None:
+    def _log_tick(self, s: SensorSample, t: float, applied, h_ref=None, out=None):
         """Record, in one call, what the device measured and was sent, the controller's
-        internals and pose (when ``out`` is given) and, on the simulator, the truth."""
+        internals and pose (when ``out`` is given) and, on the simulator, the truth
+        (returned: the simulator's ground truth, None on hardware)."""
         controller = pose = None
         if out is not None:
             controller, pose = (h_ref, *_controller_values(out)), (out.h,)
@@ -136,3 +143,4 @@ class Session:
         truths = (None, None, None) if truth is None else (
             _truth_pose(truth), _truth_legs(truth), _truth_external(truth))
         self._log(t, controller, pose, _sensor_values(s), _command_values(applied), *truths)
+        return truth

@@ -43,7 +43,8 @@ from pncli.recorder.reader import RecordReader
 from pncli.recorder.scene import (geometry_from_metadata, hemisphere_wire, leg_segments,
                                   pose_track)
 
-__all__ = ["TIMELINE", "Stream", "build_streams", "blueprint", "send", "replay", "tare_time"]
+__all__ = ["TIMELINE", "Stream", "build_streams", "blueprint", "send", "replay", "tare_time", "scene_static",
+           "legs_columns"]
 
 #: Name of the rerun timeline (duration, s).
 TIMELINE = "device_time"
@@ -85,6 +86,28 @@ def _series(rd, entity, topic, field, names, scale=1.0, static=(), colors=None, 
     return Stream(entity, t, lambda sl, a=arr: [*rr.Scalars.columns(scalars=a[sl])])
 
 
+def scene_static(geom) -> list[tuple[str, object]]:
+    """The rig's static entities: base joints (lettered a..f) and outline, platform joints,
+    outline and wire shell (platform frame)."""
+    return [
+        ("world/base", rr.Points3D(geom.base_joints_m, radii=0.002, labels=list(LINKS), colors=_LEG_COLOURS)),
+        ("world/base/outline", rr.LineStrips3D([np.vstack([geom.base_joints_m, geom.base_joints_m[:1]])],
+                                               colors=[[120, 120, 120]])),
+        ("world/platform/joints", rr.Points3D(geom.platform_joints_m, radii=0.002, colors=_LEG_COLOURS)),
+        ("world/platform/outline", rr.LineStrips3D(
+            [np.vstack([geom.platform_joints_m, geom.platform_joints_m[:1]])], colors=[[90, 90, 200]])),
+        ("world/platform/shell", rr.LineStrips3D(hemisphere_wire(geom.shell_radius_m, geom.shell_centre_m),
+                                                 radii=0.0003, colors=[[170, 170, 190]])),
+    ]
+
+
+def legs_columns(segs: np.ndarray) -> list:
+    """``LineStrips3D`` columns of legs ``(n, 6, 2, 3)``: one row of six strips per time."""
+    n = len(segs)
+    return [*rr.LineStrips3D.columns(strips=segs.reshape(n * 6, 2, 3), colors=np.tile(_LEG_COLOURS, (n, 1)),
+                                     radii=np.full(n * 6, 0.0015)).partition([6] * n)]
+
+
 def build_streams(rd: RecordReader) -> tuple[list[tuple[str, object]], list[Stream], list[str]]:
     """Everything to send for a record.
 
@@ -110,28 +133,10 @@ def build_streams(rd: RecordReader) -> tuple[list[tuple[str, object]], list[Stre
     if geom is None:
         notes.append("no usable 'geometry' metadata record: joints, legs and shell not drawn")
     else:
-        labels = list(LINKS)
-        static.append(("world/base", rr.Points3D(geom.base_joints_m, radii=0.002, labels=labels,
-                                                 colors=_LEG_COLOURS)))
-        static.append(("world/base/outline", rr.LineStrips3D(
-            [np.vstack([geom.base_joints_m, geom.base_joints_m[:1]])], colors=[[120, 120, 120]])))
-        static.append(("world/platform/joints", rr.Points3D(geom.platform_joints_m, radii=0.002,
-                                                            colors=_LEG_COLOURS)))
-        static.append(("world/platform/outline", rr.LineStrips3D(
-            [np.vstack([geom.platform_joints_m, geom.platform_joints_m[:1]])], colors=[[90, 90, 200]])))
-        static.append(("world/platform/shell", rr.LineStrips3D(
-            hemisphere_wire(geom.shell_radius_m, geom.shell_centre_m), radii=0.0003,
-            colors=[[170, 170, 190]])))
+        static += scene_static(geom)
         if track is not None:
             segs = leg_segments(geom, track)                 # (n, 6, 2, 3)
-            cols = np.tile(_LEG_COLOURS, (len(track.t_s), 1))
-
-            def legs(sl, s=segs, c=cols):
-                part = s[sl]
-                n = len(part)
-                return [*rr.LineStrips3D.columns(strips=part.reshape(n * 6, 2, 3), colors=c[:n * 6],
-                                                 radii=np.full(n * 6, 0.0015)).partition([6] * n)]
-            streams.append(Stream("world/legs", track.t_s, legs))
+            streams.append(Stream("world/legs", track.t_s, lambda sl, s=segs: legs_columns(s[sl])))
     if rd.message_count("/contact"):
         df = rd.table("/contact")
         p = df[[f"point_m_{j}" for j in range(3)]].to_numpy(float)

@@ -227,6 +227,9 @@ class Recorder:
         self._last = [0]  # largest log time so far, ns
         self._pose = None  # the /tf writer of log_pose, once bound
         self._contact = None
+        #: Callables ``f(t_s, text, level)`` told of every event (e.g. a live view).
+        self.event_listeners: list = []
+        self._server = None
         self._origin_ns = int(time.time_ns() if time_origin_ns is None else time_origin_ns)
         self._last[0] = self._origin_ns
         comp = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
@@ -508,6 +511,31 @@ class Recorder:
                                    file="device_time_ms", line=min(round(t_s * 1e3), 2**32 - 1))
         msg.timestamp.FromNanoseconds(ns)
         self._put("/events", ns, msg.SerializeToString())
+        for listener in self.event_listeners:
+            listener(t_s, text, level)
+
+    def serve(self, host: str = "127.0.0.1", port: int = 8765):
+        """Stream every message to Foxglove live as it is recorded (a WebSocket server on
+        the recorder's context: ``ws://host:port``).
+
+        A client that subscribes to ``/scene`` (written once, at the start) gets it again
+        (so the record then holds it once more).  The server stops at :meth:`finish`.
+
+        Returns
+        -------
+        foxglove.websocket.WebSocketServer
+        """
+        rec = self
+
+        class _Listener:
+            def on_subscribe(self, client, channel):
+                if channel.topic == "/scene" and rec._legs is not None and not rec.finished:
+                    ns = max(rec._last[0], rec._origin_ns)
+                    rec._put("/scene", ns, fox_scene.static_scene(rec._legs.geom, ns))
+
+        self._server = self._foxglove.start_server(name="pncli", host=host, port=int(port),
+                                                   context=self._context, server_listener=_Listener())
+        return self._server
 
     def flush(self) -> None:
         """Close the chunk being filled and hand it to the OS (costs compression ratio).
@@ -560,6 +588,9 @@ class Recorder:
                 for channel in self._channels.values():
                     channel.close()
         finally:
+            if self._server is not None:
+                server, self._server = self._server, None
+                server.stop()
             if done:
                 self._file.finalised()
             else:

@@ -1,0 +1,212 @@
+"""Watch a run while it runs: :class:`LiveView` streams it to rerun.
+
+The same entities and blueprint as ``pncli replay`` (:mod:`pncli.recorder.replay`),
+on the same ``device_time`` timeline, sent while the tick loop runs.  The session
+(:class:`pncli.experiments.session.Session`) calls :meth:`LiveView.tick` every tick;
+to cost the loop little:
+
+- a tick is *sampled* every ``period_s`` of device time (default 40 ms, 25 Hz; a tick
+  not sampled costs one comparison): its values are copied into row lists;
+- the rows are *sent* every ``flush_s`` of wall time (default 0.5 s) with rerun's
+  columnar API, one ``send_columns`` call per entity for all the rows gathered (rerun
+  encodes and sends them on its own threads).
+
+``benchmarks/live_view.py`` measures what it costs a run (wall time with and without).
+Events come through :attr:`pncli.recorder.Recorder.event_listeners`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rerun as rr
+
+from pncli.recorder.replay import (_FORCE_COLOURS, _HAND_COLOURS, _HAND_UNITS, _LEG_COLOURS, LINKS,
+                                   TIMELINE, blueprint, legs_columns, scene_static)
+from pncli.recorder.rotations import rpy_to_quat
+from pncli.recorder.scene import PoseTrack, leg_segments
+
+__all__ = ["LiveView", "open_live_view"]
+
+_HAND_SCALE = np.array([sc for _, _, sc in _HAND_UNITS])
+
+
+class LiveView:
+    """Stream a run to an open rerun recording stream while it runs.
+
+    Parameters
+    ----------
+    rec : rerun.RecordingStream
+        With its sink set (spawned viewer, gRPC connection or file).
+    geometry : pncli.recorder.scene.Geometry or None
+        The rig for the 3-D view (None: time series only).
+    period_s : float
+        Device time between two sampled ticks, s.
+    flush_s : float
+        Wall time between two sends, s.
+    clock : callable
+        Wall clock (``time.monotonic``).
+    """
+
+    def __init__(self, rec: rr.RecordingStream, geometry=None, period_s: float = 0.04,
+                 flush_s: float = 0.5, clock=time.monotonic):
+        self.rec = rec
+        self.geom = geometry
+        self.period_s = float(period_s)
+        self.flush_s = float(flush_s)
+        self._clock = clock
+        self._next_t = -np.inf
+        self._last_flush = clock()
+        self._rows: dict[str, list] = {}
+        self._events: list = []
+        self._styled: set[str] = set()
+        self.samples = 0
+        self.sends = 0
+        self.first_send_t_s = None
+        self.closed = False
+        self._closing_sent = False
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        if geometry is not None:
+            for entity, arch in scene_static(geometry):
+                rec.log(entity, arch, static=True)
+
+    # -- called by the session --------------------------------------------------------
+    def tick(self, t_s, sample, applied, h_ref, out, est, truth) -> None:
+        """One tick: sampled every :attr:`period_s`, sent every :attr:`flush_s` of wall time."""
+        if t_s < self._next_t:
+            return
+        self._next_t = t_s + self.period_s - 1e-9
+        rows = self._rows
+        add = lambda key, value: rows.setdefault(key, []).append(value)  # noqa: E731
+        add("t", t_s)
+        add("rod", np.array(sample.rod_m, dtype=float))
+        add("pressure", np.array(sample.pressure_Pa, dtype=float))
+        add("force", float(sample.force_N))
+        add("duties", np.array(applied.duties, dtype=float))
+        if out is not None:
+            add("h", np.array(out.h, dtype=float))
+            add("h_ref", np.array(h_ref, dtype=float))
+            add("h_model", np.array(out.h_model, dtype=float))
+        if est is not None:
+            add("t_est", t_s)
+            add("est", float(est.get("force_norm_N", np.nan)))
+        if truth is not None:
+            add("h_true", np.array(truth["h"], dtype=float))
+            add("f_true", float(truth["finger_force_N"]))
+            add("contact", np.array(truth["contact_point_m"], dtype=float))
+        self.samples += 1
+        now = self._clock()
+        if now - self._last_flush >= self.flush_s:
+            self._last_flush = now
+            self.flush()
+
+    def event(self, t_s: float, text: str, level: str = "info") -> None:
+        """An event (a :attr:`pncli.recorder.Recorder.event_listeners` entry)."""
+        self._events.append((t_s, str(text)))
+
+    # -- sending ------------------------------------------------------------------------
+    def _style(self, entity: str, **kw) -> None:
+        if entity not in self._styled:
+            self._styled.add(entity)
+            self.rec.log(entity, rr.SeriesLines(**kw), static=True)
+
+    def _send(self, entity: str, t: np.ndarray, columns) -> None:
+        self.rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=t)], columns=columns)
+
+    def flush(self) -> None:
+        """Send every row gathered since the last send."""
+        rows, self._rows = self._rows, {}
+        events, self._events = self._events, []
+        if events:
+            self._send("events", np.array([e[0] for e in events]),
+                       [*rr.TextLog.columns(text=[e[1] for e in events])])
+        if not rows.get("t"):
+            return
+        self.sends += 1
+        t = np.array(rows["t"])
+        if self.first_send_t_s is None:
+            self.first_send_t_s = float(t[-1])
+        scal = lambda a: [*rr.Scalars.columns(scalars=a)]  # noqa: E731
+        u8 = lambda c: np.asarray(c, dtype=np.uint8)  # noqa: E731
+        self._style("plots/links", names=list(LINKS), colors=_LEG_COLOURS)
+        self._send("plots/links", t, scal(np.array(rows["rod"]) * 1e3))
+        self._style("plots/pressure", names=list(LINKS), colors=_LEG_COLOURS)
+        self._send("plots/pressure", t, scal(np.array(rows["pressure"]) * 1e-3))
+        self._style("plots/duties", names=list(LINKS), colors=_LEG_COLOURS)
+        self._send("plots/duties", t, scal(np.array(rows["duties"])))
+        self._style("plots/force/sensed", names=["sensed"], colors=u8([_FORCE_COLOURS["sensed"]]))
+        self._send("plots/force/sensed", t, scal(np.array(rows["force"])[:, None]))
+        pose_h = None
+        if rows.get("h"):
+            hs = {k: np.array(rows[k]) for k in ("h", "h_ref", "h_model")}
+            pose_h = hs["h"]
+            for i, (c, _u, _sc) in enumerate(_HAND_UNITS):
+                self._style(f"plots/hand/{c}", names=["h", "h_ref", "h_model"],
+                            colors=u8([_HAND_COLOURS[k] for k in ("h", "h_ref", "h_model")]))
+                self._send(f"plots/hand/{c}", t, scal(np.stack([hs[k][:, i] for k in hs], 1) * _HAND_SCALE[i]))
+        if rows.get("est"):
+            self._style("plots/force/estimated", names=["estimated"], colors=u8([_FORCE_COLOURS["estimated"]]))
+            self._send("plots/force/estimated", np.array(rows["t_est"]), scal(np.array(rows["est"])[:, None]))
+        if rows.get("h_true"):
+            ht = np.array(rows["h_true"])
+            if pose_h is None:
+                pose_h = ht
+            for i, (c, _u, sc) in enumerate(_HAND_UNITS):
+                self._style(f"plots/hand/{c}/truth", names=["h_true"], colors=u8([_HAND_COLOURS["h_true"]]))
+                self._send(f"plots/hand/{c}/truth", t, scal(ht[:, i:i + 1] * sc))
+            self._style("plots/force/true", names=["true"], colors=u8([_FORCE_COLOURS["true"]]))
+            self._send("plots/force/true", t, scal(np.array(rows["f_true"])[:, None]))
+            p = np.array(rows["contact"])
+            self._send("world/contact/point", t, [*rr.Points3D.columns(positions=p, radii=np.full(len(p), 0.0025))])
+        if pose_h is not None:
+            centre = self.geom.centre_height_m if self.geom is not None else 0.0
+            tr = pose_h[:, :3] + [0.0, 0.0, centre]
+            q = rpy_to_quat(pose_h[:, 3], pose_h[:, 4], pose_h[:, 5])
+            self._send("world/platform", t, [*rr.Transform3D.columns(translation=tr, quaternion=q)])
+            if self.geom is not None:
+                segs = leg_segments(self.geom, PoseTrack(t, tr, q, "live"))
+                self._send("world/legs", t, legs_columns(segs))
+
+    def stats(self) -> dict:
+        """``samples`` (ticks sampled), ``sends`` (batches sent; all but the last one
+        while the run ran), ``sends_during_run``, ``first_send_t_s`` (device time of the
+        first batch sent), ``period_s``, ``flush_s``."""
+        return {"samples": self.samples, "sends": self.sends,
+                "sends_during_run": self.sends - (1 if self.closed and self._closing_sent else 0),
+                "first_send_t_s": self.first_send_t_s, "period_s": self.period_s, "flush_s": self.flush_s}
+
+    def close(self) -> None:
+        """Send what is left, flush rerun's buffers and disconnect."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self._closing_sent = bool(self._rows.get("t"))
+            self.flush()
+            self.rec.flush()
+        finally:
+            self.rec.disconnect()
+
+
+def open_live_view(*, spawn: bool = False, connect: str | None = None, save: str | None = None,
+                   geometry=None, name: str = "pncli run", **kw) -> LiveView:
+    """A :class:`LiveView` on a spawned viewer, a running one (``connect``, a gRPC URL such
+    as ``rerun+http://127.0.0.1:9876/proxy``) or an .rrd file (``save``), with the replay's
+    blueprint.
+
+    Raises
+    ------
+    RuntimeError, OSError, ValueError
+        The viewer could not be spawned or reached.
+    """
+    rec = rr.RecordingStream(application_id="pncli", send_properties=True)
+    bp = blueprint()
+    if save is not None:
+        rec.save(save, default_blueprint=bp)
+    elif connect is not None:
+        rec.connect_grpc(connect, default_blueprint=bp)
+    else:
+        rec.spawn(default_blueprint=bp)
+    rec.send_recording_name(name)
+    return LiveView(rec, geometry, **kw)
