@@ -10,9 +10,15 @@ sends and its final flush; not the start-up of the process) and the overhead
 ``median(with) / median(without) - 1``.  Also the process wall times (start-up
 included) and the number of live sends.
 
+``--inside`` measures instead, in one process on the simulator, the time spent inside
+the live view's calls (sampling, sending, the final flush) as a share of the run's wall
+time: the direct cost, steady on a loaded machine where the wall-time difference is not
+(it leaves out rerun's own threads, which the wall-time comparison includes).
+
 Usage::
 
     python benchmarks/live_view.py [--backend sim|serial|both] [--repeats 5] [--axis all|z|...] [--json]
+    python benchmarks/live_view.py --inside [--repeats 5] [--axis all|z|...] [--json]
 
 Never a timed test: the machine is shared, each figure is a median.
 """
@@ -127,19 +133,76 @@ def measure(backend: str, axis: str, repeats: int, url: str) -> dict:
             "live_view": live[-1] if live else {}}
 
 
+def measure_inside(axis: str, repeats: int, url: str) -> dict:
+    """In this process (simulator): the time spent inside the live view's calls
+    (:meth:`LiveView.tick`, which sends every ``flush_s``, and :meth:`LiveView.close`)
+    against the run's wall time, medians over ``repeats`` runs with the view.  It leaves
+    out rerun's own threads (encoding, gRPC), which the wall-time comparison includes."""
+    from pncli.experiments.registry import get_experiment
+    from pncli.experiments.runner import RunOptions, run_experiment
+    from pncli.recorder import live
+    spent = [0.0]
+    originals = {n: getattr(live.LiveView, n) for n in ("tick", "close")}
+
+    def timed(f):
+        def g(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                spent[0] += time.perf_counter() - t0
+        return g
+    for n, f in originals.items():
+        setattr(live.LiveView, n, timed(f))
+    shares, walls, inside = [], [], []
+    try:
+        cls = get_experiment("step-response")
+        overrides = {} if axis == "all" else {"axes": [axis]}
+        with tempfile.TemporaryDirectory() as d:
+            for r in range(repeats + 1):  # the first one warms up (JIT, imports)
+                spent[0] = 0.0
+                s = run_experiment(cls, RunOptions(experiment="step-response", out=Path(d) / f"r{r}", progress=False,
+                                                   overrides=overrides, view_connect=url))
+                if r:
+                    walls.append(s["wall_s"])
+                    inside.append(spent[0])
+                    shares.append(100 * spent[0] / s["wall_s"])
+    finally:
+        for n, f in originals.items():
+            setattr(live.LiveView, n, f)
+    return {"backend": "sim", "axis": axis, "repeats": repeats,
+            "median_run_wall_s": round(statistics.median(walls), 3),
+            "median_inside_live_view_s": round(statistics.median(inside), 4),
+            "median_inside_percent_of_run": round(statistics.median(shares), 2),
+            "inside_percent_of_run": [round(x, 2) for x in shares]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--backend", choices=("sim", "serial", "both"), default="both")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--axis", default="all", help="an axis, or all (the six, the default)")
+    ap.add_argument("--inside", action="store_true",
+                    help="measure the time inside the live view's calls in this process instead (simulator)")
     ap.add_argument("--json", action="store_true", help="print JSON only")
     a = ap.parse_args(argv)
     server, url = start_rerun_server()
     try:
-        backends = ("sim", "serial") if a.backend == "both" else (a.backend,)
-        out = [measure(b, a.axis, a.repeats, url) for b in backends]
+        if a.inside:
+            res = measure_inside(a.axis, a.repeats, url)
+        else:
+            backends = ("sim", "serial") if a.backend == "both" else (a.backend,)
+            out = [measure(b, a.axis, a.repeats, url) for b in backends]
     finally:
         stop(server)
+    if a.inside:
+        if a.json:
+            print(json.dumps(res, indent=2))
+        else:
+            print(f"live view: {res['median_inside_live_view_s']:.3f} s inside its calls of a "
+                  f"{res['median_run_wall_s']:.2f} s run = {res['median_inside_percent_of_run']:.1f} % (median of "
+                  f"{res['repeats']})")
+        return 0
     if a.json:
         print(json.dumps(out, indent=2))
     else:

@@ -9,7 +9,9 @@ to cost the loop little:
   not sampled costs one comparison): its values are copied into row lists;
 - the rows are *sent* every ``flush_s`` of wall time (default 0.5 s) with rerun's
   columnar API, one ``send_columns`` call per entity for all the rows gathered (rerun
-  encodes and sends them on its own threads).
+  encodes and sends them on its own threads); a send takes some 15 ms (20 entities),
+  so the gap to the next one is stretched to keep the time spent sending within
+  ``budget`` (default 2 %) of the wall time.
 
 ``benchmarks/live_view.py`` measures what it costs a run (wall time with and without).
 Events come through :attr:`pncli.recorder.Recorder.event_listeners`.
@@ -44,17 +46,22 @@ class LiveView:
     period_s : float
         Device time between two sampled ticks, s.
     flush_s : float
-        Wall time between two sends, s.
+        Shortest wall time between two sends, s.
+    budget : float
+        Largest share of the wall time spent sending: after a send that took ``d`` s
+        the next waits at least ``d / budget``.
     clock : callable
         Wall clock (``time.monotonic``).
     """
 
     def __init__(self, rec: rr.RecordingStream, geometry=None, period_s: float = 0.04,
-                 flush_s: float = 0.5, clock=time.monotonic):
+                 flush_s: float = 0.5, budget: float = 0.02, clock=time.monotonic):
         self.rec = rec
         self.geom = geometry
         self.period_s = float(period_s)
         self.flush_s = float(flush_s)
+        self.budget = float(budget)
+        self._gap_s = self.flush_s
         self._clock = clock
         self._next_t = -np.inf
         self._last_flush = clock()
@@ -97,9 +104,10 @@ class LiveView:
             add("contact", np.array(truth["contact_point_m"], dtype=float))
         self.samples += 1
         now = self._clock()
-        if now - self._last_flush >= self.flush_s:
-            self._last_flush = now
+        if now - self._last_flush >= self._gap_s:
             self.flush()
+            self._last_flush = done = self._clock()
+            self._gap_s = max(self.flush_s, (done - now) / self.budget)
 
     def event(self, t_s: float, text: str, level: str = "info") -> None:
         """An event (a :attr:`pncli.recorder.Recorder.event_listeners` entry)."""
@@ -174,7 +182,8 @@ class LiveView:
         first batch sent), ``period_s``, ``flush_s``."""
         return {"samples": self.samples, "sends": self.sends,
                 "sends_during_run": self.sends - (1 if self.closed and self._closing_sent else 0),
-                "first_send_t_s": self.first_send_t_s, "period_s": self.period_s, "flush_s": self.flush_s}
+                "first_send_t_s": self.first_send_t_s, "period_s": self.period_s, "flush_s": self.flush_s,
+                "budget": self.budget}
 
     def close(self) -> None:
         """Send what is left, flush rerun's buffers and disconnect."""
