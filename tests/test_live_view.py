@@ -63,15 +63,20 @@ def test_live_view_streams_during_the_run_the_replays_entities(tmp_path):
     with backend:
         session.first()
         rec.event(0.0, "start")
-        session.run(300, lambda t: np.array([0, 0, 2e-3, 0, 0, 0]))
+        session.run(500, lambda t: np.array([0, 0, 2e-3, 0, 0, 0]))
     sends_during_run = len({w for w, _, _ in stream.sends})
     view.close()
     rec.finish()
     assert stream.flushed and stream.disconnected
-    # sent while the run ran: batches at 0.5 s of wall time apart, not only at the end
+    # sent while the run ran: batches at 0.5 s of wall time apart, not only at the end, and
+    # one entity per tick (a real-time loop never waits for a whole batch)
     assert sends_during_run >= 5
-    times = sorted({w for w, _, _ in stream.sends})
-    assert all(b - a >= 0.5 - 1e-9 for a, b in zip(times[:-2], times[1:-1]))
+    times = [w for w, e, _ in stream.sends if e == "plots/links"]
+    assert len(times) >= 5 and all(b - a >= 0.5 - 1e-9 for a, b in zip(times[:-2], times[1:-1]))
+    per_tick = {}
+    for w, e, _ in stream.sends[:-40]:  # the last batch is sent at once by close()
+        per_tick[round(w, 6)] = per_tick.get(round(w, 6), 0) + 1
+    assert max(per_tick.values()) <= 2  # the events' and one entity's
     # ticks sampled at 25 Hz of device time, every one sent once
     legs = np.concatenate([t for _, e, t in stream.sends if e == "world/legs"])
     np.testing.assert_allclose(np.diff(legs), 0.04, atol=1e-6)

@@ -99,6 +99,12 @@ def capture(url: str, out: Path, wait_s: float = 25.0, size: str = "1600x1000") 
     return out
 
 
+def viewer_url(web_port: int, grpc_port: int) -> str:
+    """The web viewer's URL showing what the gRPC server on ``grpc_port`` holds."""
+    from urllib.parse import quote
+    return f"http://127.0.0.1:{web_port}/?url={quote(f'rerun+http://127.0.0.1:{grpc_port}/proxy', safe='')}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("source", nargs="?", help="a record (record.mcap or its run folder) or an .rrd")
@@ -123,13 +129,13 @@ def main(argv=None) -> int:
             src = rrd
         rerun = Path(sys.executable).with_name("rerun")
         rerun = str(rerun) if rerun.exists() else shutil.which("rerun")
-        web = _free_port()
-        viewer = subprocess.Popen([rerun, "--web-viewer", "--web-viewer-port", str(web), "--port", str(_free_port()),
+        web, grpc = _free_port(), _free_port()
+        viewer = subprocess.Popen([rerun, "--web-viewer", "--web-viewer-port", str(web), "--port", str(grpc),
                                    str(src)], env=dict(ENV, BROWSER="true"), stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL, start_new_session=True)
         base = f"http://127.0.0.1:{web}"
         _wait_http(base)
-        capture(base, out, a.wait, a.size)
+        capture(viewer_url(web, grpc), out, a.wait, a.size)
     finally:
         _kill(viewer)
         shutil.rmtree(tmp, ignore_errors=True)

@@ -9,9 +9,10 @@ to cost the loop little:
   not sampled costs one comparison): its values are copied into row lists;
 - the rows are *sent* every ``flush_s`` of wall time (default 0.5 s) with rerun's
   columnar API, one ``send_columns`` call per entity for all the rows gathered (rerun
-  encodes and sends them on its own threads); a send takes some 15 ms (20 entities),
-  so the gap to the next one is stretched to keep the time spent sending within
-  ``budget`` (default 2 %) of the wall time.
+  encodes and sends them on its own threads), one entity per tick (some 0.5-1 ms each,
+  so that a real-time loop never waits for a whole batch, some 15 ms for the ~20
+  entities); the gap to the next batch is stretched to keep the time spent sending
+  within ``budget`` (default 2 %) of the wall time.
 
 ``benchmarks/live_view.py`` measures what it costs a run (wall time with and without).
 Events come through :attr:`pncli.recorder.Recorder.event_listeners`.
@@ -20,6 +21,7 @@ Events come through :attr:`pncli.recorder.Recorder.event_listeners`.
 from __future__ import annotations
 
 import time
+from collections import deque
 
 import numpy as np
 import rerun as rr
@@ -68,6 +70,8 @@ class LiveView:
         self._rows: dict[str, list] = {}
         self._events: list = []
         self._styled: set[str] = set()
+        self._jobs: deque = deque()
+        self._spent = 0.0
         self.samples = 0
         self.sends = 0
         self.first_send_t_s = None
@@ -80,7 +84,10 @@ class LiveView:
 
     # -- called by the session --------------------------------------------------------
     def tick(self, t_s, sample, applied, h_ref, out, est, truth) -> None:
-        """One tick: sampled every :attr:`period_s`, sent every :attr:`flush_s` of wall time."""
+        """One tick: sends one entity's batch if a send is under way; sampled every
+        :attr:`period_s`; a new send is started every :attr:`flush_s` of wall time at least."""
+        if self._jobs:
+            self._run_job()
         if t_s < self._next_t:
             return
         self._next_t = t_s + self.period_s - 1e-9
@@ -103,78 +110,97 @@ class LiveView:
             add("f_true", float(truth["finger_force_N"]))
             add("contact", np.array(truth["contact_point_m"], dtype=float))
         self.samples += 1
-        now = self._clock()
-        if now - self._last_flush >= self._gap_s:
-            self.flush()
-            self._last_flush = done = self._clock()
-            self._gap_s = max(self.flush_s, (done - now) / self.budget)
+        if not self._jobs:
+            now = self._clock()
+            if now - self._last_flush >= self._gap_s:
+                self._jobs = self._batch()
+                self._spent = self._clock() - now
+
+    def _run_job(self) -> None:
+        """Send one entity of the batch under way; at its end, set the gap to the next one."""
+        t0 = self._clock()
+        self._jobs.popleft()()
+        done = self._clock()
+        self._spent += done - t0
+        if not self._jobs:
+            self._last_flush = done
+            self._gap_s = max(self.flush_s, self._spent / self.budget)
 
     def event(self, t_s: float, text: str, level: str = "info") -> None:
         """An event (a :attr:`pncli.recorder.Recorder.event_listeners` entry)."""
         self._events.append((t_s, str(text)))
 
     # -- sending ------------------------------------------------------------------------
-    def _style(self, entity: str, **kw) -> None:
-        if entity not in self._styled:
-            self._styled.add(entity)
-            self.rec.log(entity, rr.SeriesLines(**kw), static=True)
-
-    def _send(self, entity: str, t: np.ndarray, columns) -> None:
-        self.rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=t)], columns=columns)
-
     def flush(self) -> None:
-        """Send every row gathered since the last send."""
+        """Send the batch under way and every row gathered since, now."""
+        jobs = self._jobs
+        self._jobs = deque()
+        jobs.extend(self._batch())
+        while jobs:
+            jobs.popleft()()
+
+    def _batch(self) -> deque:
+        """The rows gathered so far as one job per entity (each a ``send_columns`` call)."""
         rows, self._rows = self._rows, {}
         events, self._events = self._events, []
+        jobs = deque()
+        rec = self.rec
+
+        def send(entity: str, t: np.ndarray, make, style=None) -> None:
+            def job():
+                if style is not None and entity not in self._styled:
+                    self._styled.add(entity)
+                    rec.log(entity, rr.SeriesLines(**style), static=True)
+                rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=t)], columns=make())
+            jobs.append(job)
+
         if events:
-            self._send("events", np.array([e[0] for e in events]),
-                       [*rr.TextLog.columns(text=[e[1] for e in events])])
+            send("events", np.array([e[0] for e in events]),
+                 lambda: [*rr.TextLog.columns(text=[e[1] for e in events])])
         if not rows.get("t"):
-            return
+            return jobs
         self.sends += 1
         t = np.array(rows["t"])
         if self.first_send_t_s is None:
             self.first_send_t_s = float(t[-1])
-        scal = lambda a: [*rr.Scalars.columns(scalars=a)]  # noqa: E731
+        scal = lambda a: (lambda: [*rr.Scalars.columns(scalars=a)])  # noqa: E731
         u8 = lambda c: np.asarray(c, dtype=np.uint8)  # noqa: E731
-        self._style("plots/links", names=list(LINKS), colors=_LEG_COLOURS)
-        self._send("plots/links", t, scal(np.array(rows["rod"]) * 1e3))
-        self._style("plots/pressure", names=list(LINKS), colors=_LEG_COLOURS)
-        self._send("plots/pressure", t, scal(np.array(rows["pressure"]) * 1e-3))
-        self._style("plots/duties", names=list(LINKS), colors=_LEG_COLOURS)
-        self._send("plots/duties", t, scal(np.array(rows["duties"])))
-        self._style("plots/force/sensed", names=["sensed"], colors=u8([_FORCE_COLOURS["sensed"]]))
-        self._send("plots/force/sensed", t, scal(np.array(rows["force"])[:, None]))
+        links = {"names": list(LINKS), "colors": _LEG_COLOURS}
+        send("plots/links", t, scal(np.array(rows["rod"]) * 1e3), links)
+        send("plots/pressure", t, scal(np.array(rows["pressure"]) * 1e-3), links)
+        send("plots/duties", t, scal(np.array(rows["duties"])), links)
+        send("plots/force/sensed", t, scal(np.array(rows["force"])[:, None]),
+             {"names": ["sensed"], "colors": u8([_FORCE_COLOURS["sensed"]])})
         pose_h = None
         if rows.get("h"):
             hs = {k: np.array(rows[k]) for k in ("h", "h_ref", "h_model")}
             pose_h = hs["h"]
+            style = {"names": list(hs), "colors": u8([_HAND_COLOURS[k] for k in hs])}
             for i, (c, _u, _sc) in enumerate(_HAND_UNITS):
-                self._style(f"plots/hand/{c}", names=["h", "h_ref", "h_model"],
-                            colors=u8([_HAND_COLOURS[k] for k in ("h", "h_ref", "h_model")]))
-                self._send(f"plots/hand/{c}", t, scal(np.stack([hs[k][:, i] for k in hs], 1) * _HAND_SCALE[i]))
+                send(f"plots/hand/{c}", t, scal(np.stack([hs[k][:, i] for k in hs], 1) * _HAND_SCALE[i]), style)
         if rows.get("est"):
-            self._style("plots/force/estimated", names=["estimated"], colors=u8([_FORCE_COLOURS["estimated"]]))
-            self._send("plots/force/estimated", np.array(rows["t_est"]), scal(np.array(rows["est"])[:, None]))
+            send("plots/force/estimated", np.array(rows["t_est"]), scal(np.array(rows["est"])[:, None]),
+                 {"names": ["estimated"], "colors": u8([_FORCE_COLOURS["estimated"]])})
         if rows.get("h_true"):
             ht = np.array(rows["h_true"])
             if pose_h is None:
                 pose_h = ht
             for i, (c, _u, sc) in enumerate(_HAND_UNITS):
-                self._style(f"plots/hand/{c}/truth", names=["h_true"], colors=u8([_HAND_COLOURS["h_true"]]))
-                self._send(f"plots/hand/{c}/truth", t, scal(ht[:, i:i + 1] * sc))
-            self._style("plots/force/true", names=["true"], colors=u8([_FORCE_COLOURS["true"]]))
-            self._send("plots/force/true", t, scal(np.array(rows["f_true"])[:, None]))
+                send(f"plots/hand/{c}/truth", t, scal(ht[:, i:i + 1] * sc),
+                     {"names": ["h_true"], "colors": u8([_HAND_COLOURS["h_true"]])})
+            send("plots/force/true", t, scal(np.array(rows["f_true"])[:, None]),
+                 {"names": ["true"], "colors": u8([_FORCE_COLOURS["true"]])})
             p = np.array(rows["contact"])
-            self._send("world/contact/point", t, [*rr.Points3D.columns(positions=p, radii=np.full(len(p), 0.0025))])
+            send("world/contact/point", t,
+                 lambda: [*rr.Points3D.columns(positions=p, radii=np.full(len(p), 0.0025))])
         if pose_h is not None:
             centre = self.geom.centre_height_m if self.geom is not None else 0.0
             tr = pose_h[:, :3] + [0.0, 0.0, centre]
             q = rpy_to_quat(pose_h[:, 3], pose_h[:, 4], pose_h[:, 5])
-            self._send("world/platform", t, [*rr.Transform3D.columns(translation=tr, quaternion=q)])
+            send("world/platform", t, lambda: [*rr.Transform3D.columns(translation=tr, quaternion=q)])
             if self.geom is not None:
-                segs = leg_segments(self.geom, PoseTrack(t, tr, q, "live"))
-                self._send("world/legs", t, legs_columns(segs))
+                send("world/legs", t, lambda: legs_columns(leg_segments(self.geom, PoseTrack(t, tr, q, "live"))))
+        return jobs
 
     def stats(self) -> dict:
         """``samples`` (ticks sampled), ``sends`` (batches sent; all but the last one
@@ -191,7 +217,7 @@ class LiveView:
             return
         self.closed = True
         try:
-            self._closing_sent = bool(self._rows.get("t"))
+            self._closing_sent = bool(self._rows.get("t")) or bool(self._jobs)
             self.flush()
             self.rec.flush()
         finally:
