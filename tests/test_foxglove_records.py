@@ -143,3 +143,42 @@ def test_old_records_with_device_log_times_still_read(tmp_path):
     assert rd.time_origin_ns == 0
     ev = rd.table("/events")
     assert ev["t_s"].tolist() == [0.5, 1.5] and ev["text"].tolist() == ["at 0.5", "at 1.5"]
+
+
+def _free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_foxglove_live_server_advertises_the_records_channels(tmp_path):
+    """`pncli run --foxglove PORT`: a Foxglove WebSocket client sees the record's channels."""
+    import json
+    from tornado.ioloop import IOLoop
+    from tornado.websocket import websocket_connect
+    port = _free_port()
+    rec = write_demo_record(tmp_path / "r.mcap", seconds=0.2, finish=False)
+    rec.serve("127.0.0.1", port)
+
+    async def advertised():
+        ws = await websocket_connect(f"ws://127.0.0.1:{port}/", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"])
+        channels = {}
+        for _ in range(10):
+            msg = await ws.read_message()
+            if isinstance(msg, str):
+                doc = json.loads(msg)
+                if doc.get("op") == "advertise":
+                    channels.update({c["topic"]: c["schemaName"] for c in doc["channels"]})
+                    if "/legs" in channels:
+                        break
+        ws.close()
+        return channels
+    try:
+        channels = IOLoop.current().run_sync(advertised, timeout=20)
+    finally:
+        rec.finish()
+    assert channels["/scene"] == "foxglove.SceneUpdate" and channels["/legs"] == "foxglove.SceneUpdate"
+    assert channels["/events"] == "foxglove.Log" and channels["/tf"] == "foxglove.FrameTransform"
+    assert channels["/sensors"] == "pncli.SensorSample"
+    assert open_record(tmp_path / "r.mcap").status == "completed"
