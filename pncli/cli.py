@@ -320,7 +320,7 @@ def compare(log_a, log_b, out, as_json, fig_format, dpi):
                           [c.to_dict() for c in ca], [c.to_dict() for c in cb])
     figs = []
     params = inspect.signature(ea.figures).parameters
-    if "others" in params:
+    if getattr(ea, "overlays", False) and "others" in params:
         Path(out).mkdir(parents=True, exist_ok=True)
         kw = {"label": label_a} if "label" in params else {}
         with output(fig_format, dpi):

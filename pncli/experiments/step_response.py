@@ -44,6 +44,8 @@ class StepParams:
 
 class StepResponse(Experiment):
     name = "step-response"
+    #: figures(..., others=[(label, reader)]) overlays further runs (``pncli compare``)
+    overlays = True
     title = "Fig. 8: positioning step responses"
     Params = StepParams
 
