@@ -12,7 +12,7 @@ to cost the loop little:
   encodes and sends them on its own threads), one entity per tick (some 0.5-1 ms each,
   so that a real-time loop never waits for a whole batch, some 15 ms for the ~20
   entities); the gap to the next batch is stretched to keep the time spent sending
-  within ``budget`` (default 2 %) of the wall time.
+  within ``budget`` (default 1 %) of the wall time.  The first sample is sent at once.
 
 ``benchmarks/live_view.py`` measures what it costs a run (wall time with and without).
 Events come through :attr:`pncli.recorder.Recorder.event_listeners`.
@@ -57,7 +57,7 @@ class LiveView:
     """
 
     def __init__(self, rec: rr.RecordingStream, geometry=None, period_s: float = 0.04,
-                 flush_s: float = 0.5, budget: float = 0.02, clock=time.monotonic):
+                 flush_s: float = 0.5, budget: float = 0.01, clock=time.monotonic):
         self.rec = rec
         self.geom = geometry
         self.period_s = float(period_s)
@@ -66,7 +66,7 @@ class LiveView:
         self._gap_s = self.flush_s
         self._clock = clock
         self._next_t = -np.inf
-        self._last_flush = clock()
+        self._last_flush = -np.inf  # the first sample starts a batch at once
         self._rows: dict[str, list] = {}
         self._events: list = []
         self._styled: set[str] = set()
