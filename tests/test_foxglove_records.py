@@ -71,7 +71,7 @@ def test_rig_scene_and_legs_on_scene_update_channels(tmp_path):
     assert {t: s for t, s in chans.values()}["/scene"] == "foxglove.SceneUpdate"
     rd = open_record(path)
     assert rd.message_count("/scene") == 1
-    assert rd.message_count("/legs") == 25  # 1 s at 25 Hz
+    assert 1 <= rd.message_count("/legs") <= 25  # 1 s at 25 Hz at most, fewer while still
     (_, scene), = rd.messages("/scene")
     ents = {e.id: e for e in scene.entities}
     assert ents["base"].frame_id == "base" and ents["platform"].frame_id == "platform"
@@ -96,6 +96,32 @@ def test_rig_scene_and_legs_on_scene_update_channels(tmp_path):
         np.testing.assert_allclose(pts, segs[k], atol=1e-12)
         cols = np.array([[c.r, c.g, c.b] for c in line.colors]).reshape(6, 2, 3)[:, 0]
         np.testing.assert_allclose(cols * 255, LEG_COLOURS, atol=1e-9)
+
+
+def test_legs_skipped_while_still_and_never_off_by_more_than_the_tolerance(tmp_path):
+    path = tmp_path / "still.mcap"
+    geom_meta = demo_metadata()
+    with Recorder(path, geom_meta, centre_height_m=0.0046) as rec:
+        w = rec.tick_writer([("/tf", ("h",))])
+        for k in range(200):  # 1 s still, 1 s moving 5 mm/s along x, still again
+            x = 0.0 if k < 100 else 0.005 * (k - 100) * 0.01
+            w(k * 0.01, (np.array([min(x, 0.004), 0, 0, 0, 0, 0.0]),))
+    rd = open_record(path)
+    legs = [(t, np.array([[p.x, p.y, p.z] for p in m.entities[0].lines[0].points]).reshape(6, 2, 3))
+            for t, m in rd.messages("/legs")]
+    assert 5 < len(legs) < 50  # not every tick, not every 40 ms either
+    geom = geometry_from_metadata(rd.metadata)
+    track = pose_track(rd, geom.centre_height_m)
+    segs = leg_segments(geom, track)
+    times = np.array([t for t, _ in legs])
+    for k in range(0, len(track.t_s), 4):  # every 40 ms slot: the legs shown are right within 0.1 mm
+        j = np.searchsorted(times, track.t_s[k] + 1e-9) - 1
+        assert np.max(np.abs(legs[j][1] - segs[k])) <= 1e-4 + 1e-12
+    with Recorder(tmp_path / "all.mcap", geom_meta, legs_tolerance=(0, 0)) as rec:
+        w = rec.tick_writer([("/tf", ("h",))])
+        for k in range(100):
+            w(k * 0.01, (np.zeros(6),))
+    assert open_record(tmp_path / "all.mcap").message_count("/legs") == 25
 
 
 def test_fast_legs_encoding_is_the_runtime_message():

@@ -65,6 +65,9 @@ STATUSES = ("completed", "interrupted", "aborted")
 RECORD_FORMAT = "pncli.record/2"
 #: Device time between two ``/legs`` messages, s (25 Hz).
 LEGS_PERIOD_S = 0.04
+#: A ``/legs`` message is skipped while the pose moved by less than this since the
+#: last one: m (x, y, z), rad (roll, pitch, yaw); 0.1 mm and 0.06 deg do not show.
+LEGS_TOLERANCE = (1e-4, 1e-3)
 _LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 #: Uncompressed chunk size, bytes: a SIGKILL loses at most this much of the tail.
 DEFAULT_CHUNK_SIZE = 256 * 1024
@@ -194,6 +197,9 @@ class Recorder:
         Device time between two ``/legs`` messages, s (default 40 ms); 0 logs them with
         every pose.  ``/scene`` and ``/legs`` are written only when ``metadata`` has a
         usable ``geometry`` record.
+    legs_tolerance : (float, float), optional
+        ``/legs`` is not written while the pose moved by less than this (m, rad) since
+        the last ``/legs`` (default 0.1 mm, 1 mrad); (0, 0) writes every period.
     time_origin_ns : int, optional
         Log time of device time 0, ns since the Unix epoch (default: now, wall clock).
 
@@ -209,7 +215,8 @@ class Recorder:
     def __init__(self, path, metadata: dict | None = None, attachments: dict | None = None, *,
                  centre_height_m: float = 0.0, chunk_size: int = DEFAULT_CHUNK_SIZE,
                  compression: str = "zstd", arrow_m_per_N: float = 0.005,
-                 legs_period_s: float = LEGS_PERIOD_S, time_origin_ns: int | None = None):
+                 legs_period_s: float = LEGS_PERIOD_S, legs_tolerance=LEGS_TOLERANCE,
+                 time_origin_ns: int | None = None):
         import foxglove
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
@@ -253,6 +260,8 @@ class Recorder:
         self._legs = None if geom is None else fox_scene.LegsEncoder(geom, self.centre_height_m)
         self._legs_period_ns = round(float(legs_period_s) * 1e9)
         self._legs_next = [0.0]  # device time of the next /legs message, s
+        self._legs_last = [None]  # the pose of the last /legs message
+        self._legs_tolerance = (float(legs_tolerance[0]), float(legs_tolerance[1]))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._foxglove = foxglove
         self._file = _RecordFile(self.path)
@@ -361,16 +370,26 @@ class Recorder:
 
     def _with_legs(self, write, i: int):
         """``write`` followed, every :attr:`_legs_period_ns`, by ``/legs`` from the pose
-        of its ``i``-th message (``/tf``)."""
+        of its ``i``-th message (``/tf``) when it moved by more than the legs' tolerance
+        since the last ``/legs`` (an entity stays drawn until replaced)."""
         nxt, period, origin, encode = self._legs_next, self._legs_period_ns * 1e-9, self._origin_ns, self._legs.encode
-        put = self._put
+        put, last, ndarray = self._put, self._legs_last, np.ndarray
+        tol_m, tol_rad = self._legs_tolerance
 
         def write_with_legs(t_s, *values):
             write(t_s, *values)
             if t_s >= nxt[0] and values[i] is not None:
                 nxt[0] = t_s + period - 1e-9
+                h = values[i][0]
+                x, y, z, a, b, c = h.tolist() if h.__class__ is ndarray else np.asarray(h, float).reshape(6).tolist()
+                p = last[0]
+                if p is not None and (abs(x - p[0]) < tol_m and abs(y - p[1]) < tol_m and abs(z - p[2]) < tol_m
+                                      and abs(a - p[3]) < tol_rad and abs(b - p[4]) < tol_rad
+                                      and abs(c - p[5]) < tol_rad):
+                    return  # not moved: the legs drawn last are still right
+                last[0] = (x, y, z, a, b, c)
                 ns = origin + round(t_s * 1e9)
-                put("/legs", ns, encode(ns, values[i][0]))
+                put("/legs", ns, encode(ns, h))
         write_with_legs.__doc__ = write.__doc__
         return write_with_legs
 
