@@ -16,6 +16,7 @@ import datetime as _dt
 import json
 import math
 import subprocess
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -58,6 +59,12 @@ class RunOptions:
     logs_dir: Path = Path("logs")
     progress: bool = True
     force: bool = False
+    fig_format: str = "png"
+    dpi: float | None = None
+    view: bool = False
+    view_connect: str | None = None
+    view_save: str | None = None
+    foxglove_server: str | None = None
 
 
 @dataclass
@@ -95,6 +102,32 @@ def new_run_dir(logs_dir: Path, name: str) -> Path:
         i += 1
         p = Path(f"{base}-{i}")
     return p
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    """``"[HOST:]PORT"`` -> ``(host, port)`` (host default 127.0.0.1)."""
+    host, sep, port = str(text).rpartition(":")
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise PncliError(f"--foxglove must be [HOST:]PORT with a port 1..65535, got {text!r}")
+    return (host if sep and host else "127.0.0.1"), int(port)
+
+
+def _open_viewer(opts: RunOptions, rig, geometry, name: str):
+    """The run's live view (:class:`pncli.recorder.live.LiveView`), or None when none is asked."""
+    asked = [o for o in ("view", "view_connect", "view_save") if getattr(opts, o)]
+    if not asked:
+        return None
+    if len(asked) > 1:
+        raise PncliError("use only one of --view, --view-connect, --view-save")
+    from pncli.recorder.live import open_live_view
+    from pncli.recorder.scene import Geometry
+    geom = Geometry(geometry.base + [0, 0, geometry.centre_height_m], geometry.plat, geometry.centre_height_m,
+                    float(rig.platform.shell_radius_m), np.zeros(3))
+    try:
+        return open_live_view(spawn=opts.view, connect=opts.view_connect, save=opts.view_save, geometry=geom,
+                              name=f"{name} {opts.backend} (live)")
+    except (RuntimeError, OSError, ValueError) as exc:
+        raise PncliError(f"live view: {' '.join(str(exc).split())}") from None
 
 
 def _make_backend(opts: RunOptions, rig):
@@ -158,6 +191,8 @@ class PreparedRun:
     rig_path: Path
     cp_path: Path
     attachments: dict
+    foxglove_at: tuple | None = None   # (host, port) of a live Foxglove server, or None
+    viewer: object = None              # the live view, opened once the device answered
 
 
 def prepare_run(exp_cls, opts: RunOptions, check_out: bool = True) -> PreparedRun:
@@ -205,8 +240,9 @@ def prepare_run(exp_cls, opts: RunOptions, check_out: bool = True) -> PreparedRu
     if total > max_ticks:
         raise PncliError(f"{exp_cls.name}: the run would last {total * cp.period_s:.4g} s of device time; "
                          f"at most {MAX_RUN_S:g} s (shorten the phases in {cfg_path})")
+    foxglove_at = _host_port(opts.foxglove_server) if opts.foxglove_server else None
     return PreparedRun(exp=exp, ctx=ctx, efile=efile, cfg_path=cfg_path, rig_path=rig_path,
-                       cp_path=cp_path, attachments=attachments)
+                       cp_path=cp_path, attachments=attachments, foxglove_at=foxglove_at)
 
 
 #: The longest run pncli starts, s of device time (an hour: the longest experiment takes minutes).
@@ -248,9 +284,12 @@ def _run_experiment(exp_cls, opts: RunOptions, progress_factory, term) -> dict:
             raise PncliError(f"{opts.port}: {exc} (while connecting)") from None
         raise
     try:
+        prep.viewer = _open_viewer(opts, ctx.rig, ctx.geometry, exp_cls.name)
         lock = _claim(opts, exp_cls.name)
     except BaseException:
         backend.disconnect()
+        if prep.viewer is not None:
+            prep.viewer.close()
         raise
     run_dir = lock.folder
     ctx.run_dir = run_dir
@@ -265,15 +304,18 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
     from pncli.recorder import Recorder, open_record
     from pncli.errors import RunFault
     from pncli.validate import is_disk_full
+    from pncli.recorder.metadata import provenance
     exp, ctx, efile, cfg_path = prep.exp, prep.ctx, prep.efile, prep.cfg_path
     opts, rig, cp, geometry = ctx.opts, ctx.rig, ctx.cp, ctx.geometry
+    foxglove_at, viewer = prep.foxglove_at, prep.viewer
     exp_cls = type(exp)
     started = _dt.datetime.now(_dt.timezone.utc)
     meta = {
         "run": {"experiment": exp_cls.name, "backend": opts.backend, "seed": opts.seed,
                 "rig_preset": ctx.rig_label, "calibration_origin": ctx.calibration_origin,
                 "port": opts.port or "", "pncli_version": __version__, "git_revision": git_revision(),
-                "start_utc": started.isoformat(timespec="seconds"), "experiment_file": str(cfg_path)},
+                "start_utc": started.isoformat(timespec="seconds"), "experiment_file": str(cfg_path),
+                "rig_file": str(prep.rig_path), **provenance()},
         "experiment": {"name": exp_cls.name, "parameters": dataclasses.asdict(efile.params),
                        "reference": efile.reference, "checks": efile.checks},
         "rig": rig.to_dict(),
@@ -307,6 +349,13 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
         _remove_quiet(rec_path)
         lock.abandon()
         raise PncliError(f"cannot write the record in {run_dir}: {rec.write_failure}; nothing was run")
+    if foxglove_at is not None:
+        try:
+            rec.serve(*foxglove_at)
+        except Exception as exc:  # noqa: BLE001 - e.g. the port is taken
+            print(f"warning: no Foxglove live server on {opts.foxglove_server}: {exc}", file=sys.stderr)
+    if viewer is not None:
+        rec.event_listeners.append(viewer.event)
     controller = PositionController(cp, geometry)
     status, reason = "completed", ""
     wall0 = time.perf_counter()
@@ -316,6 +365,7 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
         session = Session(backend, controller, rec, progress=bar.update if bar else None,
                           stroke_m=rig.cylinder.stroke_m)
         ctx.session = session
+        session.viewer = viewer
         try:
             exp.setup(ctx)
             exp.execute(ctx)
@@ -352,6 +402,12 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
         term.hold()                     # a later signal must not cut the record short
         if bar is not None:
             bar.close()
+        if viewer is not None:
+            try:
+                viewer.close()
+                ctx.notes["live_view"] = viewer.stats()
+            except Exception as exc:  # noqa: BLE001 - the viewer went away: the run still counts
+                print(f"warning: live view: {exc}", file=sys.stderr)
     wall = time.perf_counter() - wall0
     t_end = ctx.session.t_s if ctx.session else 0.0
     if rec.write_failure:
@@ -422,7 +478,9 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
     try:
         if status == "completed" and reader is not None:
             # the same messages the analysis read: the figures need no second pass over the file
-            with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"):
+            from pncli.plotting.style import output
+            with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"), \
+                    output(opts.fig_format, opts.dpi):
                 warnings.simplefilter("ignore", RuntimeWarning)
                 figs = [str(p) for p in exp.figures(reader, run_dir)]
         summary["figures"] = figs

@@ -74,6 +74,9 @@ class RecordReader:
                 self._by_topic.setdefault(ch.topic, []).append(m)
         self._tables: dict[str, pd.DataFrame] = {}
         self._decoders = DecoderFactory()
+        #: Log time of device time 0, ns (0 in ``pncli.record/1`` records, whose log times
+        #: are the device clock).
+        self.time_origin_ns: int = md.time_origin_ns(self.metadata.get("run"))
 
     # -- topics and messages --------------------------------------------------------
     def topics(self) -> list[str]:
@@ -95,7 +98,9 @@ class RecordReader:
         return out
 
     def messages(self, topic: str):
-        """Iterate ``(log_time_s, decoded protobuf message)`` of ``topic`` in log-time order.
+        """Iterate ``(device time s, decoded protobuf message)`` of ``topic`` in log-time order.
+
+        The device time is the message's log time less :attr:`time_origin_ns`.
 
         Raises
         ------
@@ -114,8 +119,14 @@ class RecordReader:
         if decode is None:
             raise PncliError(f"{self.path}: cannot decode {topic} "
                              f"(message encoding {ch.message_encoding!r})")
+        origin = self.time_origin_ns
         for m in raw:
-            yield m.log_time * 1e-9, decode(m.data)
+            yield (m.log_time - origin) * 1e-9, decode(m.data)
+
+    def log_times_ns(self, topic: str) -> np.ndarray:
+        """The MCAP log times of ``topic``'s messages, ns since the Unix epoch (wall clock
+        in ``pncli.record/2``), sorted."""
+        return np.sort(np.array([m.log_time for m in self._by_topic.get(topic, ())], dtype=np.int64))
 
     def table(self, topic: str) -> pd.DataFrame:
         """One row per message: ``t_s`` then one column per field (arrays as ``f_0..f_k``).
@@ -159,6 +170,41 @@ class RecordReader:
             raise PncliError(f"no field {field!r} on {topic} in {self.path} "
                              f"(columns: {', '.join(df.columns)})")
         return df[[c for _, c in cols]].to_numpy(dtype=float)
+
+    def view(self, start_s: float | None = None, end_s: float | None = None,
+             topics=None) -> "RecordReader":
+        """The same record restricted to device times in ``[start_s, end_s]`` and to ``topics``.
+
+        Parameters
+        ----------
+        start_s, end_s : float, optional
+            Device time window, s (None: no bound).
+        topics : iterable of str, optional
+            Topics to keep (None: all).
+
+        Raises
+        ------
+        PncliError
+            A topic that is not in the record, or ``end_s < start_s``.
+        """
+        import copy
+        if start_s is not None and end_s is not None and end_s < start_s:
+            raise PncliError(f"--end ({end_s:g} s) is before --start ({start_s:g} s)")
+        keep = None
+        if topics is not None:
+            keep = list(dict.fromkeys(topics))
+            missing = [t for t in keep if t not in self._by_topic]
+            if missing:
+                raise PncliError(f"no topic {', '.join(missing)} in {self.path} "
+                                 f"(topics: {', '.join(self.topics())})")
+        lo = None if start_s is None else self.time_origin_ns + round(float(start_s) * 1e9)
+        hi = None if end_s is None else self.time_origin_ns + round(float(end_s) * 1e9)
+        out = copy.copy(self)
+        out._by_topic = {t: [m for m in ms if (lo is None or m.log_time >= lo) and (hi is None or m.log_time <= hi)]
+                         for t, ms in self._by_topic.items() if keep is None or t in keep}
+        out._by_topic = {t: ms for t, ms in out._by_topic.items() if ms}
+        out._tables = {}
+        return out
 
     def __repr__(self) -> str:
         flag = ", truncated" if self.truncated else ""

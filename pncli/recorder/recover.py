@@ -89,6 +89,7 @@ def _rewrite(s, tmp: Path) -> None:
             channel_ids[cid] = w.register_channel(ch.topic, ch.message_encoding,
                                                   schema_ids.get(ch.schema_id, 0), dict(ch.metadata))
         end_ns = 0
+        origin_ns = md.time_origin_ns(md.decode(dict(next(r for r in s.metadata if r.name == "run").metadata)))
         for m in s.messages:
             if m.channel_id not in channel_ids:
                 continue
@@ -97,7 +98,7 @@ def _rewrite(s, tmp: Path) -> None:
             counts[topic] = counts.get(topic, 0) + 1
             end_ns = max(end_ns, m.log_time)
         w.flush()  # the last chunk goes before the summary record
-        w.add_metadata("summary", md.encode(recovered_summary(s, end_ns, counts)))
+        w.add_metadata("summary", md.encode(recovered_summary(s, (end_ns - origin_ns) if end_ns else 0, counts)))
         w.finish()
         f.flush()
         os.fsync(f.fileno())
