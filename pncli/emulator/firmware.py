@@ -1,0 +1,484 @@
+"""Firmware in the loop: the C reference firmware (``firmware/``) driven by the simulated plant.
+
+:class:`FirmwareDevice` loads the firmware core, built for the host with the "host board"
+(``firmware/port/host/hal_host.c``), through :mod:`ctypes`: the simulated plant supplies
+the ADC readings (:class:`~pncli.emulator.device.DeviceCalibration` counts of
+:meth:`SimulatedRig.measure`), the plant is integrated with the PWM duties the firmware
+set (``hal_pwm_set`` / ``hal_vent``), and the host's bytes go to the firmware unchanged
+(``pn_fw_rx_byte``): framing, CRC, codec, state machine, watchdog and ticks are all the C
+code's.  :class:`FirmwareEmulator` serves it on a pty or TCP like :class:`~.runner.Emulator`
+(same transports, clocks and fault plans): the fault injector sits between the host and
+the firmware, on whole frames, both ways.
+
+Each :class:`FirmwareDevice` loads a private copy of the library, so several can live in
+one process (the firmware's state is static, as on a microcontroller).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import random
+import shutil
+import tempfile
+import time
+
+import numpy as np
+
+from pncli.backends.serial.codec import DecodeError, decode_frame, encode
+from pncli.backends.serial.messages import (
+    DUTY_FULL_SCALE, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Sample, Status, StatusCode,
+)
+from pncli.emulator.device import WATCHDOG_TICKS, DeviceCalibration
+from pncli.emulator.faults import FRAME_FAULTS, FaultInjector, FaultPlan
+from pncli.emulator.firmware_build import build_host_library
+from pncli.emulator.runner import Emulator
+from pncli.emulator.transport import Transport, TransportClosed
+from pncli.plant.params import RigParams
+from pncli.plant.rig import SimulatedRig, warm_up
+
+__all__ = ["FirmwareDevice", "FirmwareEmulator", "FwConfig", "FwInfo"]
+
+
+class FwConfig(ctypes.Structure):
+    """Mirror of ``pn_fw_config_t`` (firmware/core/pn_fw.h)."""
+
+    _fields_ = [("period_us", ctypes.c_uint32), ("schema_hash", ctypes.c_uint32),
+                ("force_full_scale", ctypes.c_int32), ("force_zero", ctypes.c_int32),
+                ("pot_lsb_m", ctypes.c_float), ("pressure_lsb_Pa", ctypes.c_float), ("force_lsb_N", ctypes.c_float),
+                ("version", ctypes.c_uint16), ("watchdog_ticks", ctypes.c_uint16),
+                ("pot_full_scale", ctypes.c_uint16), ("pressure_full_scale", ctypes.c_uint16),
+                ("pot_zero", ctypes.c_uint16), ("pressure_zero", ctypes.c_uint16),
+                ("lockstep", ctypes.c_uint8), ("reserved", ctypes.c_uint8 * 3)]
+
+
+_INFO_FIELDS = ("k", "started", "state", "latched", "handshake_ok", "applied_seq", "has_pending", "pending_seq",
+                "tick_due", "next_due_us", "boot_id", "commands_ok", "commands_rejected", "commands_ignored",
+                "rx_corrupt", "rx_overflow", "watchdog_trips", "ticks", "samples_resent", "host_disconnects",
+                "overruns", "max_late_us")
+
+
+class FwInfo(ctypes.Structure):
+    """Mirror of ``pn_fw_info_t``."""
+
+    _fields_ = [(n, ctypes.c_uint32) for n in _INFO_FIELDS]
+
+
+#: Device counters summed over reboots (the C counters restart at each boot, as on a board).
+_SUMMED = ("commands_ok", "commands_rejected", "commands_ignored", "rx_corrupt", "watchdog_trips", "ticks",
+           "samples_resent", "host_disconnects", "overruns")
+
+
+def _load_private(lib_path) -> ctypes.CDLL:
+    """dlopen a private copy of the library (its static state is this device's alone)."""
+    d = tempfile.mkdtemp(prefix="pnfw-")
+    try:
+        p = os.path.join(d, "libpnfw.so")
+        shutil.copyfile(lib_path, p)
+        lib = ctypes.CDLL(p)
+    finally:
+        shutil.rmtree(d, ignore_errors=True)   # the mapping stays valid once loaded
+    u32, u16p, u8p = ctypes.c_uint32, ctypes.POINTER(ctypes.c_uint16), ctypes.POINTER(ctypes.c_uint8)
+    sig = {"pn_fw_init": ([ctypes.POINTER(FwConfig), u32], None), "pn_fw_process_rx": ([], None),
+           "pn_fw_tick_due": ([], ctypes.c_int), "pn_fw_run_tick": ([], None),
+           "pn_fw_host_disconnected": ([], None), "pn_fw_get_info": ([ctypes.POINTER(FwInfo)], None),
+           "host_set_adc": ([u16p, u16p, ctypes.c_int32], None), "host_set_time_us": ([u32], None),
+           "host_get_pwm": ([u16p], None), "host_take_tx": ([u8p, u32], u32), "host_rx": ([u8p, u32], None),
+           "host_info_size": ([], u32), "host_config_size": ([], u32),
+           "host_get_counts": ([ctypes.POINTER(ctypes.c_uint32)], None)}
+    for name, (args, res) in sig.items():
+        fn = getattr(lib, name)
+        fn.argtypes, fn.restype = args, res
+    if lib.host_info_size() != ctypes.sizeof(FwInfo) or lib.host_config_size() != ctypes.sizeof(FwConfig):
+        raise RuntimeError("pn_fw_info_t / pn_fw_config_t and their ctypes mirrors differ")  # pragma: no cover
+    return lib
+
+
+class FirmwareDevice:
+    """The C firmware with the simulated plant as its board.
+
+    The attributes mirror :class:`~pncli.emulator.device.DeviceModel` where the runner
+    and tests read them (``state``, ``latched``, ``k``, ``active``, ``counters``, ``adc``,
+    ``plant``, ``period_us``, ``lockstep``, ``boot_id``).
+
+    Parameters
+    ----------
+    rig : RigParams
+    seed : int
+        Plant seed (as for :class:`~pncli.backends.sim.SimBackend`).
+    initial : {"vented", "home"}
+    lockstep : bool
+        Build the firmware's configuration with ``lockstep = 1`` (docs/protocol.md 7.4).
+    protocol_version, schema_hash : int, optional
+        What the firmware announces (fault injection: another value).
+    boot_seed : int
+        Seed of the boot ids (the board's random number at power-on).
+    library : path, optional
+        A built ``libpnfw.so`` (default: :func:`build_host_library`).
+    """
+
+    def __init__(self, rig: RigParams, seed: int = 0, initial: str = "vented", *, lockstep: bool = False,
+                 watchdog_ticks: int = WATCHDOG_TICKS, protocol_version: int | None = None,
+                 schema_hash: int | None = None, boot_seed: int = 0, library=None,
+                 calibration: DeviceCalibration | None = None):
+        self.library_path = str(library or build_host_library())
+        self.lib = _load_private(self.library_path)
+        self.rig = rig
+        warm_up(rig)
+        self.plant = SimulatedRig(rig, seed=seed, initial=initial)
+        self.period_us = int(round(self.plant.period_s * 1e6))
+        self.adc = calibration or DeviceCalibration.from_rig(rig)
+        self.lockstep = bool(lockstep)
+        a = self.adc
+        self.config = FwConfig(
+            period_us=self.period_us, schema_hash=SCHEMA_HASH if schema_hash is None else int(schema_hash),
+            force_full_scale=a.force_full_scale, force_zero=a.force_zero, pot_lsb_m=a.pot_lsb_m,
+            pressure_lsb_Pa=a.pressure_lsb_Pa, force_lsb_N=a.force_lsb_N,
+            version=PROTOCOL_VERSION if protocol_version is None else int(protocol_version),
+            watchdog_ticks=int(watchdog_ticks), pot_full_scale=a.pot_full_scale,
+            pressure_full_scale=a.pressure_full_scale, pot_zero=a.pot_zero, pressure_zero=a.pressure_zero,
+            lockstep=1 if self.lockstep else 0)
+        self._boot_rng = random.Random(boot_seed)
+        self._base = dict.fromkeys(_SUMMED, 0)
+        self.reboots = 0
+        self._info = FwInfo()
+        self._pwm = (ctypes.c_uint16 * 6)()
+        self._pot = (ctypes.c_uint16 * 6)()
+        self._pr = (ctypes.c_uint16 * 6)()
+        self._txbuf = (ctypes.c_uint8 * 16384)()
+        self._clock0 = time.perf_counter()
+        self.set_clock()
+        self.boot()
+
+    # -- board ------------------------------------------------------------------------------------
+    def clock_us(self, t: float | None = None) -> int:
+        """The board's microsecond clock (``hal_micros``) at perf-counter time ``t`` (default now)."""
+        t = time.perf_counter() if t is None else t
+        return int((t - self._clock0) * 1e6) & 0xFFFFFFFF
+
+    def set_clock(self, t: float | None = None) -> None:
+        """Set ``hal_micros`` to :meth:`clock_us` of ``t``."""
+        self.lib.host_set_time_us(self.clock_us(t))
+
+    def rebase_clock(self, t_due: float) -> None:
+        """Shift the board's clock so the tick due now falls at perf-counter time ``t_due``."""
+        self._clock0 = t_due - self.info().next_due_us / 1e6
+        self.set_clock()
+
+    def boot(self) -> None:
+        """Power-on: ``pn_fw_init`` with a new boot id (the plant keeps its state)."""
+        self.lib.pn_fw_init(ctypes.byref(self.config), self._boot_rng.getrandbits(32))
+
+    def reboot(self) -> None:
+        """A reset of the microcontroller (fault injection): DISARMED, vented, seq back to 0."""
+        i = self.info()
+        for k in _SUMMED:
+            self._base[k] += getattr(i, k)
+        self.reboots += 1
+        self.boot()
+
+    def info(self) -> FwInfo:
+        self.lib.pn_fw_get_info(ctypes.byref(self._info))
+        return self._info
+
+    def rx(self, data: bytes) -> None:
+        """Bytes from the host, through the byte-received callback ``pn_fw_rx_byte``."""
+        if data:
+            buf = (ctypes.c_uint8 * len(data)).from_buffer_copy(data)
+            self.lib.host_rx(buf, len(data))
+
+    def process_rx(self) -> None:
+        self.lib.pn_fw_process_rx()
+
+    def tick_due(self) -> bool:
+        return bool(self.lib.pn_fw_tick_due())
+
+    def run_tick(self) -> None:
+        """One tick of the firmware, its ADC reading the plant now."""
+        rod, pr, f = self.plant.measure()
+        pot, prc, fc, _ = self.adc.to_counts(rod, pr, f)
+        self._pot[:] = pot
+        self._pr[:] = prc
+        self.lib.host_set_adc(self._pot, self._pr, int(fc))
+        self.lib.pn_fw_run_tick()
+
+    def advance(self) -> None:
+        """Integrate the plant over one period with the duties the firmware drives now."""
+        self.plant.step(self.active)
+
+    def take_tx(self) -> bytes:
+        """The bytes the firmware wrote (``hal_write``) since the last call."""
+        out = bytearray()
+        while True:
+            n = self.lib.host_take_tx(self._txbuf, len(self._txbuf))
+            if n == 0:
+                return bytes(out)
+            out += bytes(self._txbuf[:n])
+
+    def host_disconnected(self) -> None:
+        """The host closed the port (``pn_fw_host_disconnected``; acted on at the next poll)."""
+        self.lib.pn_fw_host_disconnected()
+        self.lib.pn_fw_process_rx()
+
+    # -- DeviceModel-like view -------------------------------------------------------------------
+    @property
+    def active(self) -> np.ndarray:
+        """Duties the valves are driven with (``hal_pwm_set``; zeros once vented), 0..1."""
+        self.lib.host_get_pwm(self._pwm)
+        return np.array(self._pwm[:], dtype=float) / DUTY_FULL_SCALE
+
+    @property
+    def state(self) -> DeviceState:
+        return DeviceState(self.info().state)
+
+    @property
+    def latched(self) -> int:
+        return int(self.info().latched)
+
+    @property
+    def k(self) -> int:
+        i = self.info()
+        return int(i.k) if i.started else -1
+
+    @property
+    def boot_id(self) -> int:
+        return int(self.info().boot_id)
+
+    @property
+    def pending_seq(self) -> int | None:
+        i = self.info()
+        return int(i.pending_seq) if i.has_pending else None
+
+    @property
+    def counters(self) -> dict:
+        i = self.info()
+        out = {k: self._base[k] + getattr(i, k) for k in _SUMMED}
+        out["reboots"] = self.reboots
+        out["rx_overflow"] = int(i.rx_overflow)
+        return out
+
+    def hal_counts(self) -> dict:
+        c = (ctypes.c_uint32 * 4)()
+        self.lib.host_get_counts(c)
+        return dict(zip(("adc_reads", "pwm_sets", "vents", "tx_frames_dropped"), c[:]))
+
+
+class FirmwareEmulator(Emulator):
+    """:class:`~pncli.emulator.runner.Emulator` with the C firmware as the device.
+
+    The transport, the fault plan, :meth:`start` / :meth:`stop` / :meth:`stats` are the
+    Python emulator's; what differs is that the firmware decides: it decodes the host's
+    bytes, and in real time it decides when a tick is due from its own clock
+    (``hal_micros``, the host's monotonic clock here).  The fault injector works on whole
+    frames between host and firmware: host -> device frames are classified with the
+    host's codec and dropped (``[drop_first]``, ``drop_command``, ``drop_commands``) or
+    passed on byte for byte; device -> host frames are dropped, stalled or mangled as the
+    Python emulator's SAMPLEs are.  ``refuse_arm`` answers ARM in the firmware's place
+    (a firmware that refuses; the ARM never reaches it).
+    """
+
+    def __init__(self, device: FirmwareDevice, transport: Transport, mode: str = "realtime",
+                 faults: FaultPlan | FaultInjector | None = None, record: bool = False, log=None):
+        super().__init__(device, transport, mode=mode, faults=faults, record=record, log=log)
+        self._rx_carry = bytearray()
+        self._plant_due = False     # the plant still has to be integrated over the current period
+
+    # -- clocks ----------------------------------------------------------------------------------
+    def _run_lockstep(self) -> None:
+        tr = self.transport
+        self._tick_if_due(time.perf_counter())
+        while not self._stop.is_set():
+            if tr.wait_readable(0.05) or tr.hangup_pending:
+                self._pump(time.perf_counter())
+
+    def _run_realtime(self) -> None:
+        self._warm_up()
+        dev: FirmwareDevice = self.device
+        T = dev.plant.period_s
+        tr = self.transport
+        # the board's clock starts now: tick 0 (due since pn_fw_init) runs one period from here
+        dev.rebase_clock(time.perf_counter() + T)
+        t_tick = time.perf_counter()
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            dev.set_clock(now)
+            if dev.tick_due():
+                self._pump(now)          # bytes that arrived up to the tick
+                now = time.perf_counter()
+                dev.set_clock(now)
+                if not self._tick_if_due(now):
+                    return
+                t_tick = now
+                continue
+            i = dev.info()
+            wait = ((i.next_due_us - dev.clock_us(now)) & 0xFFFFFFFF) / 1e6
+            wait = min(wait, T)
+            if self._plant_due:
+                t_adv = t_tick + T - self.advance_margin_s
+                answered = i.has_pending and i.pending_seq == i.k
+                if now >= t_adv or (answered and now >= self._t_answer + self.advance_delay_s):
+                    dev.advance()
+                    self._plant_due = False
+                    continue
+                wait = min(wait, max(0.0, t_adv - now))
+                if answered:
+                    wait = min(wait, max(0.0, self._t_answer + self.advance_delay_s - now))
+            if tr.wait_readable(min(wait, 0.05)) or tr.hangup_pending:
+                self._pump(time.perf_counter())
+
+    # -- one tick -------------------------------------------------------------------------------
+    def _tick_if_due(self, t: float) -> bool:
+        """Run every tick the firmware says is due (events first); False if the port closed."""
+        dev: FirmwareDevice = self.device
+        while dev.tick_due():
+            if self._plant_due:          # the period that ends now, with the duties driven in it
+                dev.advance()
+                self._plant_due = False
+            if not self._tick(t):
+                return False
+            self._plant_due = True
+            dev.process_rx()
+            self._flush(from_tick=False)
+        return True
+
+    def _tick(self, t_deadline: float) -> bool:
+        self.tick_index += 1
+        g = self.tick_index
+        dev: FirmwareDevice = self.device
+        forced = None
+        for ev in self.injector.events_at(g):
+            if ev.kind == "stall":
+                self._stall_until = g + ev.ticks
+                self.injector.record(g, "stall", None, f"{ev.ticks} ticks")
+            elif ev.kind == "drop_commands":
+                self._mute_until = g + ev.ticks
+                self.injector.record(g, "drop_commands", None, f"{ev.ticks} ticks")
+            elif ev.kind == "reboot":
+                self.injector.record(g, "reboot", None, f"boot tick {dev.k} -> 0")
+                dev.reboot()
+                self._sent_at.clear()
+            elif ev.kind == "close":
+                self.injector.record(g, "close", None, self.transport.url)
+                self.transport.disconnect_peer()
+                if self.transport.closed:
+                    self.stopped_reason = "closed by fault plan"
+                    return False
+            elif ev.kind in FRAME_FAULTS:
+                forced = ev.kind
+        i = dev.info()
+        if i.state == DeviceState.ARMED and i.started and i.k in self._sent_at \
+                and not (i.has_pending and i.pending_seq == i.k):
+            self.counters["commands_missing"] += 1
+        if self.mode == "realtime":
+            dev.set_clock()
+            late_us = (dev.clock_us() - i.next_due_us) & 0xFFFFFFFF
+            late = late_us / 1e6 if late_us < 0x80000000 else 0.0
+            self.tick_lateness.add(late)
+            if late > self.late_threshold_s:
+                self.counters["late_ticks"] += 1
+            if late > dev.plant.period_s:
+                self.counters["overrun_ticks"] += 1
+        dev.run_tick()
+        self._flush(from_tick=True, g=g, forced=forced)
+        return True
+
+    def _flush(self, from_tick: bool, g: int | None = None, forced: str | None = None) -> None:
+        """Send what the firmware wrote, through the fault injector (whole frames)."""
+        g = self.tick_index if g is None else g
+        data = self.device.take_tx()
+        if not data:
+            return
+        inj = self.injector
+        out = bytearray()
+        for body in data.split(b"\x00"):
+            if not body:
+                continue
+            frame = b"\x00" + body + b"\x00"
+            msg = decode_frame(body)
+            if isinstance(msg, Sample) and from_tick:
+                if self.record:
+                    self.sent.append(msg)
+                if g < self._stall_until:
+                    self.counters["samples_stalled"] += 1
+                    continue
+                frame = inj.mangle(frame, g, msg.seq, forced)
+                self._sent_at[msg.seq] = time.perf_counter()
+                if len(self._sent_at) > 64:
+                    self._sent_at.pop(next(iter(self._sent_at)))
+                self.counters["samples_written"] += 1
+            else:
+                if g < self._stall_until or inj.drop_first(msg, g):
+                    continue
+                if isinstance(msg, Sample):
+                    self.counters["samples_resent"] += 1
+            out += frame
+        if out:
+            self.transport.write(bytes(out))
+
+    # -- host bytes ------------------------------------------------------------------------------
+    def _pump(self, now: float) -> None:
+        dev: FirmwareDevice = self.device
+        data = self.transport.read()
+        if self.transport.take_hangup():
+            self._host_gone()
+        if not data:
+            return
+        t_rx = time.perf_counter()
+        inj = self.injector
+        buf = self._rx_carry + data
+        parts = bytes(buf).split(b"\x00")
+        self._rx_carry = bytearray(parts[-1])
+        if len(self._rx_carry) > 512:            # no delimiter: let the firmware see the run (too_long)
+            dev.rx(bytes(self._rx_carry))
+            self._rx_carry.clear()
+        for body in parts[:-1]:
+            if not body:
+                continue
+            item = decode_frame(body)
+            if isinstance(item, DecodeError):
+                self.decoder.frames_corrupt += 1
+            else:
+                self.decoder.frames_ok += 1
+                if inj.drop_first(item, self.tick_index):
+                    continue
+                if isinstance(item, Command):
+                    if self.tick_index < self._mute_until:
+                        self.counters["commands_muted"] += 1
+                        continue
+                    if inj.drop_command(self.tick_index, item.seq):
+                        continue
+                    t0 = self._sent_at.get(item.seq)
+                    if t0 is not None:
+                        self.round_trip.add(t_rx - t0)
+                    k = dev.k
+                    if item.seq < k:
+                        self.counters["commands_late"] += 1
+                    elif item.seq == k:
+                        self._t_answer = t_rx
+                if isinstance(item, Arm) and inj.plan.refuse_arm:
+                    i = dev.info()
+                    st = Status(seq=item.seq, request_type=int(item.TYPE), code=int(StatusCode[inj.plan.refuse_arm]),
+                                state=int(i.state), faults=int(i.latched), rx_corrupt=int(i.rx_corrupt))
+                    if self.tick_index >= self._stall_until and not inj.drop_first(st, self.tick_index):
+                        self.transport.write(encode(st))
+                    continue
+            dev.rx(b"\x00" + body + b"\x00")
+            dev.process_rx()
+            self._flush(from_tick=False)
+            if self.mode == "lockstep" and not self._tick_if_due(t_rx):
+                raise TransportClosed(self.transport.url)
+
+    def _host_gone(self) -> None:
+        dev: FirmwareDevice = self.device
+        was = dev.state.name
+        self._rx_carry.clear()
+        dev.host_disconnected()
+        self.counters["host_disconnects"] += 1
+        if self.log is not None:
+            self.log(f"host disconnected at tick {dev.k}: firmware {was} -> {dev.state.name} (vented)")
+
+    def stats(self) -> dict:
+        out = super().stats()
+        out["firmware"] = self.device.library_path
+        out.update({f"hal_{k}": v for k, v in self.device.hal_counts().items()})
+        return out
