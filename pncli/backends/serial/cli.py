@@ -49,7 +49,11 @@ def _err(line: str) -> None:
               help="Write device-side statistics (JSON) here on exit.")
 @click.option("--rt-priority", type=click.IntRange(0, 99), default=0, show_default=True,
               help="Run the real-time clock at SCHED_FIFO priority N (Linux, needs CAP_SYS_NICE; 0 = off).")
-def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log, stats_path, rt_priority):
+@click.option("--firmware", "firmware", is_flag=True, default=False,
+              help="Run the C reference firmware (firmware/, built with the system C compiler) in the loop "
+                   "instead of the Python device model.")
+def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log, stats_path, rt_priority,
+            firmware):
     """Emulate the rig firmware on a pty or a TCP port until Ctrl-C.
 
     Line 1 of stdout is the port to give the host (a /dev/pts path or a socket://
@@ -72,9 +76,21 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
             logf.flush()
 
     injector = FaultInjector(plan, on_fault=on_fault)
-    device = DeviceModel(rig, seed=seed, initial=initial, lockstep=(mode == "lockstep"),
-                         protocol_version=plan.protocol_version if plan else None,
-                         schema_hash=plan.schema_hash if plan else None, boot_seed=seed)
+    kw = dict(seed=seed, initial=initial, lockstep=(mode == "lockstep"),
+              protocol_version=plan.protocol_version if plan else None,
+              schema_hash=plan.schema_hash if plan else None, boot_seed=seed)
+    if firmware:
+        from pncli.emulator.firmware import FirmwareDevice, FirmwareEmulator
+        try:
+            device = FirmwareDevice(rig, **kw)      # builds firmware/ (cached) or raises FirmwareUnavailable
+        except BaseException:
+            if logf is not None:
+                logf.close()
+            raise
+        runner = FirmwareEmulator
+    else:
+        device = DeviceModel(rig, **kw)
+        runner = Emulator
     try:
         if tcp:
             try:
@@ -91,12 +107,13 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
         if logf is not None:
             logf.close()
         raise
-    emu = Emulator(device, transport, mode=mode, faults=injector, log=_err)
+    emu = runner(device, transport, mode=mode, faults=injector, log=_err)
     click.echo(transport.url)
     sys.stdout.flush()
     sched = request_realtime(rt_priority)
-    _err(f"emulating rig '{rig.name}' (seed {seed}, {mode}, period {device.period_us} us, scheduling {sched}) "
-         f"on {transport.url}; Ctrl-C to stop")
+    what = f"C firmware {device.library_path}" if firmware else "Python device model"
+    _err(f"emulating rig '{rig.name}' ({what}; seed {seed}, {mode}, period {device.period_us} us, "
+         f"scheduling {sched}) on {transport.url}; Ctrl-C to stop")
     old = None
     if threading.current_thread() is threading.main_thread():
         # SIGTERM stops cleanly; SIGINT is Ctrl-C even when started as a background job
