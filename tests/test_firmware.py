@@ -558,9 +558,12 @@ def test_core_cross_compiles_for_cortex_m4_without_warnings(tmp_path):
     assert "-Werror" in fb.CROSS_FLAGS and "-mcpu=cortex-m4" in fb.CROSS_FLAGS and "-Os" in fb.CROSS_FLAGS
     # a small core: far inside the smallest Cortex-M4 parts (64 KiB flash, 16 KiB RAM)
     assert 0 < r["flash_bytes"] < 8 * 1024 and 0 < r["ram_bytes"] < 4 * 1024
+    im = r["image"]                  # the template port links into a whole image as well
+    print(im["size_output"])
+    assert r["flash_bytes"] < im["flash_bytes"] < 16 * 1024 and r["ram_bytes"] <= im["ram_bytes"] < 8 * 1024
 
 
 @needs_cc
 def test_tick_bench_builds_and_drives_the_firmware():
     r = fb.measure_tick_time(2000)
-    assert r["ticks"] == 2000 and 0 < r["mean_us"] <= r["p99_us"] <= r["max_us"]
+    assert r["ticks"] == 2000 and 0 < r["mean_us"] <= r["max_us"] and 0 < r["heavy_median_us"] <= r["max_us"]

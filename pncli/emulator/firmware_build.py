@@ -30,6 +30,7 @@ FIRMWARE_DIR = Path(__file__).resolve().parents[2] / "firmware"
 CORE_SOURCES = ("core/pn_frame.c", "core/pn_fw.c")
 CORE_HEADERS = ("core/hal.h", "core/pn_frame.h", "core/pn_fw.h", "core/pn_messages.h")
 HOST_SOURCES = ("port/host/hal_host.c",)
+TEMPLATE_SOURCE = "port/template/board.c"
 #: Host build: strict C99, every warning an error.
 HOST_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fPIC", "-shared")
 #: Cortex-M4 build of the issue: size-optimised, no warning allowed.
@@ -127,7 +128,9 @@ def cross_compile(out_dir: str | Path, gcc: str = "arm-none-eabi-gcc") -> dict:
     dict
         ``objects`` (paths), ``text``, ``data``, ``bss`` (bytes, summed over the core's
         objects), ``flash_bytes`` (text + data), ``ram_bytes`` (data + bss, static RAM; the
-        stack is the port's), ``warnings`` (compiler stderr, empty if clean), ``size_output``.
+        stack is the port's), ``warnings`` (compiler stderr, empty if clean), ``size_output``;
+        ``image``: the same sizes of a whole linked image (core + ``port/template/board.c`` +
+        newlib-nano's startup, ``memcpy``, ``memset``; ``--gc-sections``).
 
     Raises
     ------
@@ -153,9 +156,22 @@ def cross_compile(out_dir: str | Path, gcc: str = "arm-none-eabi-gcc") -> dict:
     r = subprocess.run([size, "-t", *map(str, objs)], capture_output=True, text=True, check=True)
     total = [ln for ln in r.stdout.splitlines() if "TOTALS" in ln][0].split()
     text, data, bss = (int(x) for x in total[:3])
-    return {"objects": [str(o) for o in objs], "text": text, "data": data, "bss": bss,
-            "flash_bytes": text + data, "ram_bytes": data + bss, "warnings": "\n".join(w for w in warnings if w),
-            "size_output": r.stdout}
+    out_d = {"objects": [str(o) for o in objs], "text": text, "data": data, "bss": bss,
+             "flash_bytes": text + data, "ram_bytes": data + bss, "warnings": "\n".join(w for w in warnings if w),
+             "size_output": r.stdout, "image": None}
+    # a whole image: the core, the board template and newlib-nano's startup and memcpy/memset
+    elf = out / "pnfw-template.elf"
+    r = subprocess.run([exe, *CROSS_FLAGS, "-I", str(src / "core"), *(str(src / f) for f in CORE_SOURCES),
+                        str(src / TEMPLATE_SOURCE), "--specs=nano.specs", "--specs=nosys.specs",
+                        "-Wl,--gc-sections", "-o", str(elf)], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise FirmwareUnavailable(f"the template image does not build for Cortex-M4: {r.stderr.strip()}")
+    out_d["warnings"] = "\n".join(w for w in (out_d["warnings"], r.stderr.strip()) if w)
+    r = subprocess.run([size, str(elf)], capture_output=True, text=True, check=True)
+    text_i, data_i, bss_i = (int(x) for x in r.stdout.splitlines()[1].split()[:3])
+    out_d["image"] = {"elf": str(elf), "text": text_i, "data": data_i, "bss": bss_i,
+                      "flash_bytes": text_i + data_i, "ram_bytes": data_i + bss_i, "size_output": r.stdout}
+    return out_d
 
 
 def measure_tick_time(ticks: int = 100_000, cc: str | None = None) -> dict:
@@ -169,7 +185,9 @@ def measure_tick_time(ticks: int = 100_000, cc: str | None = None) -> dict:
     Returns
     -------
     dict
-        ``ticks``, ``mean_us``, ``p99_us``, ``max_us`` (worst case), as printed by the bench.
+        ``ticks``, ``mean_us``, ``p99_us``, ``max_us`` (the worst tick seen, host noise included)
+        and ``heavy_median_us`` (the median of the costliest path: COMMAND + HELLO + ARM +
+        tick), thread CPU time in microseconds.
     """
     src = _sources_dir()
     cc = cc or find_cc()
@@ -185,4 +203,42 @@ def measure_tick_time(ticks: int = 100_000, cc: str | None = None) -> dict:
         r = subprocess.run([str(exe), str(int(ticks))], capture_output=True, text=True, check=True, timeout=120)
     vals = dict(re.findall(r"(\w+)=([0-9.]+)", r.stdout))
     return {"ticks": int(vals["ticks"]), "mean_us": float(vals["mean_us"]), "p99_us": float(vals["p99_us"]),
-            "max_us": float(vals["max_us"]), "output": r.stdout.strip()}
+            "max_us": float(vals["max_us"]), "heavy_median_us": float(vals["heavy_median_us"]),
+            "output": r.stdout.strip()}
+
+
+def main(argv=None) -> int:
+    """``python -m pncli.emulator.firmware_build [--cross] [--bench N]``: build and report."""
+    import argparse
+    import sys
+    ap = argparse.ArgumentParser(prog="python -m pncli.emulator.firmware_build",
+                                 description="Build the reference firmware for the host; optionally "
+                                             "cross-compile it for Cortex-M4 and time its ticks.")
+    ap.add_argument("--cross", action="store_true", help="cross-compile the core for Cortex-M4 and print its size")
+    ap.add_argument("--bench", type=int, default=0, metavar="N", help="time N ticks on the host (0: no)")
+    a = ap.parse_args(argv)
+    try:
+        print(f"host library: {build_host_library()}")
+        if a.cross:
+            with tempfile.TemporaryDirectory() as d:
+                r = cross_compile(d)
+            print("arm-none-eabi-gcc " + " ".join(CROSS_FLAGS) + " -c " + " ".join(CORE_SOURCES))
+            print("warnings: " + (r["warnings"] or "none"))
+            print(r["size_output"].replace(d + "/", "").rstrip())
+            print(f"core: flash {r['flash_bytes']} B (text + data), static RAM {r['ram_bytes']} B (data + bss)")
+            im = r["image"]
+            print(f"image with port/template + newlib-nano startup: flash {im['flash_bytes']} B, "
+                  f"static RAM {im['ram_bytes']} B (stack not included)")
+        if a.bench:
+            r = measure_tick_time(a.bench)
+            print(f"host tick time over {r['ticks']} ticks: mean {r['mean_us']:.3f} us, "
+                  f"p99 {r['p99_us']:.3f} us, max {r['max_us']:.3f} us; costliest path (COMMAND + HELLO + ARM "
+                  f"+ tick) median {r['heavy_median_us']:.3f} us")
+    except FirmwareUnavailable as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,7 +1,8 @@
 /* bench.c: host-measured time of the firmware's work per tick (pncli.emulator.firmware_build.
  * measure_tick_time).  A busy link: every tick the host's COMMAND arrives byte by byte
  * through pn_fw_rx_byte(), then pn_fw_process_rx() and pn_fw_run_tick() run; every 50th
- * tick a HELLO and an ARM come too (the longest replies).  Prints ticks, mean, p99, max. */
+ * tick a HELLO and an ARM come too (the longest replies).  Prints ticks, mean, p99, max of the
+ * thread's CPU time per tick. */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
 #include <stdlib.h>
@@ -28,10 +29,12 @@ void hal_vent(void) { memset(pwm, 0, sizeof pwm); }
 uint32_t hal_micros(void) { return now_us; }
 void hal_write(const uint8_t *data, uint16_t n) { for (uint16_t i = 0; i < n; i++) sink += data[i]; }
 
+/* the thread's CPU time: the work of the tick, without the time the OS gave to other processes
+ * (a shared host preempts a loop for milliseconds; a microcontroller does not) */
 static double now_s(void)
 {
     struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
@@ -70,12 +73,14 @@ int main(int argc, char **argv)
 {
     long n = argc > 1 ? atol(argv[1]) : 100000;
     double *dt = malloc(sizeof(double) * (size_t)n), sum = 0.0;
+    double *heavy = malloc(sizeof(double) * (size_t)(n / 50 + 1));
+    long nh = 0;
     pn_fw_config_t cfg = {10000u, PN_SCHEMA_HASH, 0x7FFFFFFF, 0, 3.66e-6f, 122.0f, 0.01f,
                           PN_PROTOCOL_VERSION, 3, 0xFFFF, 0xFFFF, 256, 1024, 0, {0, 0, 0}};
     uint8_t f[PN_FRAME_MAX], g[PN_FRAME_MAX];
     uint16_t duties[6] = {0, 2500, 5000, 7500, 10000, 1234};
     uint16_t nf, ng;
-    if (!dt)
+    if (!dt || !heavy)
         return 1;
     pn_fw_init(&cfg, 0x12345678u);
     pn_fw_run_tick();                                       /* tick 0 */
@@ -102,6 +107,8 @@ int main(int argc, char **argv)
         t1 = now_s();
         dt[k] = (t1 - t0) * 1e6;
         sum += dt[k];
+        if (k % 50 == 0)
+            heavy[nh++] = dt[k];
     }
     {
         pn_fw_info_t info;
@@ -113,8 +120,11 @@ int main(int argc, char **argv)
         }
     }
     qsort(dt, (size_t)n, sizeof(double), cmp);
-    printf("ticks=%ld mean_us=%.3f p99_us=%.3f max_us=%.3f sink=%u\n", n, sum / (double)n,
-           dt[(size_t)((double)n * 0.99)], dt[n - 1], (unsigned)(sink & 1u));
+    qsort(heavy, (size_t)nh, sizeof(double), cmp);
+    /* heavy_median: the costliest path (COMMAND + HELLO + ARM + tick), free of the host's noise */
+    printf("ticks=%ld mean_us=%.3f p99_us=%.3f max_us=%.3f heavy_median_us=%.3f sink=%u\n", n,
+           sum / (double)n, dt[(size_t)((double)n * 0.99)], dt[n - 1], heavy[nh / 2], (unsigned)(sink & 1u));
     free(dt);
+    free(heavy);
     return 0;
 }
