@@ -322,6 +322,17 @@ def test_host_gone_disarms_and_forgets_the_handshake(model):
 
 
 @needs_cc
+def test_firmware_discards_bytes_before_the_first_delimiter(fwlib):
+    d = FwModel(fwlib)
+    d.tick()
+    (ack,) = d.receive_raw(b"\x05\x06\x07" + encode(Hello(3, PROTOCOL_VERSION, SCHEMA_HASH)))
+    assert isinstance(ack, HelloAck) and ack.seq == 3 and d.counters["rx_corrupt"] == 0
+    d.host_disconnected()                               # a new host: wait for a delimiter again
+    (ack,) = d.receive_raw(b"\x02\x01" + encode(Hello(4, PROTOCOL_VERSION, SCHEMA_HASH)))
+    assert ack.seq == 4 and d.counters["rx_corrupt"] == 0
+
+
+@needs_cc
 def test_firmware_realtime_clock_runs_every_late_tick_and_flags_overrun(fwlib):
     d = FwModel(fwlib)
     fw = d.fw

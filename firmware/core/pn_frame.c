@@ -74,6 +74,7 @@ void pn_deframer_reset(pn_deframer_t *d)
 {
     d->n = 0;
     d->overflow = 0;
+    d->synced = 0;
     d->payload_len = 0;
 }
 
@@ -102,6 +103,10 @@ static int check_frame(pn_deframer_t *d)
 
 int pn_deframer_push(pn_deframer_t *d, uint8_t byte)
 {
+    if (!d->synced) {                 /* a receiver discards bytes until the first 0x00 */
+        d->synced = (byte == 0);
+        return PN_RX_NONE;
+    }
     if (byte != 0) {
         if (d->overflow || d->n >= PN_MAX_FRAME_BYTES)
             d->overflow = 1;

@@ -32,11 +32,12 @@ typedef struct {
     uint8_t body[PN_MAX_FRAME_BYTES];
     uint16_t n;
     uint8_t overflow;
+    uint8_t synced;        /* 0 after reset: bytes before the first 0x00 are discarded */
     uint8_t payload[PN_MAX_FRAME_BYTES];
     uint16_t payload_len;  /* valid after PN_RX_OK or PN_RX_BAD_LENGTH (0 if shorter than a header) */
 } pn_deframer_t;
 
-void pn_deframer_reset(pn_deframer_t *d);
+void pn_deframer_reset(pn_deframer_t *d);   /* forget any partial frame; wait for a 0x00 */
 int pn_deframer_push(pn_deframer_t *d, uint8_t byte);
 
 #endif /* PN_FRAME_H */

@@ -245,6 +245,7 @@ void pn_fw_process_rx(void)
 {
     if (host_gone) {
         host_gone = 0;
+        pn_deframer_reset(&fw.rx);                 /* a partial frame of the old host */
         disarm();
         fw.handshake_ok = 0;
         fw.host_disconnects++;

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import re
@@ -114,7 +115,9 @@ def build_host_library(cache_dir: str | Path | None = None) -> Path:
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         tmp.unlink(missing_ok=True)
-        msg = " | ".join((r.stderr or r.stdout).strip().splitlines()[:4])
+        with contextlib.suppress(OSError):
+            lib.parent.rmdir()
+        msg = " | ".join((r.stderr or r.stdout).strip().splitlines()[:4]) or f"exit status {r.returncode}"
         raise FirmwareUnavailable(f"the firmware does not build with {cc}: {msg}")
     os.replace(tmp, lib)
     return lib
