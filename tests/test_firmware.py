@@ -502,6 +502,49 @@ def test_firmware_disarms_when_the_host_leaves_without_disarm(fwlib, tcp):
             assert b2.armed
 
 
+@pytest.mark.parametrize("device, match", [({"schema_hash": 0xDEADBEEF}, "schema hash 0xdeadbeef"),
+                                           ({"protocol_version": 9}, "protocol version 9")])
+def test_firmware_of_another_schema_or_version_is_refused(fwlib, device, match):
+    from pncli.errors import PncliError
+    with fw_emulator(fwlib, plan=FaultPlan(**device)) as emu:
+        with pytest.raises(PncliError, match=match) as e:
+            SerialBackend(emu.transport.url).connect()
+        assert "\n" not in str(e.value)
+        assert emu.device.state == DeviceState.DISARMED
+
+
+def test_closed_port_of_the_firmware_is_link_lost(fwlib):
+    from pncli.backends.base import LinkLost
+    with fw_emulator(fwlib, plan=FaultPlan(events=(FaultEvent(10, "close"),))) as emu:
+        b = SerialBackend(emu.transport.url)
+        b.connect()
+        with pytest.raises(LinkLost, match=r"closed|no valid sample"):
+            for _ in range(30):
+                b.get_observation()
+                b.send_action(np.full(6, 0.3))
+        b.disconnect()
+
+
+def test_calibrate_sensors_against_the_firmware(tmp_path, fwlib):
+    """Step 1 of verifying a port (docs/firmware.md): zero the sensors without arming."""
+    from click.testing import CliRunner
+    from pncli.backends.serial import load_calibration
+    from pncli.backends.serial.cli import calibrate_sensors
+    out = tmp_path / "cal.toml"
+    with fw_emulator(fwlib, seed=5) as emu:
+        r = CliRunner().invoke(calibrate_sensors, ["--port", emu.transport.url, "--out", str(out),
+                                                   "--samples", "100"])
+        assert r.exit_code == 0, r.output + repr(r.exception)
+        assert emu.device.state == DeviceState.DISARMED and emu.device.counters["commands_ok"] == 0
+        assert emu.device.counters["commands_ignored"] >= 100     # zeros answered, never armed
+        cal = load_calibration(out)
+        sens, truth = emu.device.plant.sensors, emu.device.plant.truth()
+        np.testing.assert_allclose(cal.pot_offset, 256 + (truth["rod_m"] + sens.rod_offset_m)
+                                   / RIG.sensors.pot_resolution_m, atol=1.0)
+        # the gains announced in HELLO_ACK are f32 on the wire
+        assert np.allclose(cal.pot_gain, RIG.sensors.pot_resolution_m, rtol=1e-6)
+
+
 class FirmwareProcess:
     """``python -m pncli.emulator --firmware`` in its own process (real time; own GIL)."""
 
