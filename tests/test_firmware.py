@@ -332,6 +332,39 @@ def test_firmware_discards_bytes_before_the_first_delimiter(fwlib):
     assert ack.seq == 4 and d.counters["rx_corrupt"] == 0
 
 
+class _FakeTransport:
+    url, closed, hangup_pending = "fake", False, False
+
+    def __init__(self):
+        self.inbox, self.out = b"", bytearray()
+
+    def read(self):
+        b, self.inbox = self.inbox, b""
+        return b
+
+    def take_hangup(self):
+        return False
+
+    def write(self, data):
+        self.out += data
+        return len(data)
+
+
+def test_firmware_in_the_loop_passes_a_long_run_without_delimiter_on_as_one_bad_frame(fwlib):
+    from pncli.emulator.firmware import FirmwareDevice, FirmwareEmulator
+    tr = _FakeTransport()
+    emu = FirmwareEmulator(FirmwareDevice(RIG, lockstep=True, library=fwlib), tr, mode="lockstep")
+    emu._tick_if_due(0.0)
+    for chunk in (encode(Hello(2, 1, SCHEMA_HASH)) + b"\x07" * 300, b"\x07" * 300,
+                  b"\x07" * 100 + encode(Hello(3, 1, SCHEMA_HASH))):
+        tr.inbox = chunk
+        emu._pump(0.0)
+    msgs = list(StreamDecoder().feed(bytes(tr.out)))
+    assert [type(m) for m in msgs] == [Sample, HelloAck, Sample, HelloAck, Sample]
+    assert [m.seq for m in msgs] == [0, 2, 0, 3, 0]
+    assert emu.device.counters["rx_corrupt"] == 1          # the 700-byte run: one rejected frame
+
+
 @needs_cc
 def test_firmware_realtime_clock_runs_every_late_tick_and_flags_overrun(fwlib):
     d = FwModel(fwlib)

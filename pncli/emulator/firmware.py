@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from pncli.backends.serial.codec import DecodeError, decode_frame, encode
+from pncli.backends.serial.codec import MAX_FRAME_BYTES, DecodeError, decode_frame, encode
 from pncli.backends.serial.messages import (
     DUTY_FULL_SCALE, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Sample, Status, StatusCode,
 )
@@ -141,7 +141,6 @@ class FirmwareDevice:
         self._boot_rng = random.Random(boot_seed)
         self._base = dict.fromkeys(_SUMMED, 0)
         self.reboots = 0
-        self._info = FwInfo()
         self._pwm = (ctypes.c_uint16 * 6)()
         self._pot = (ctypes.c_uint16 * 6)()
         self._pr = (ctypes.c_uint16 * 6)()
@@ -178,8 +177,10 @@ class FirmwareDevice:
         self.boot()
 
     def info(self) -> FwInfo:
-        self.lib.pn_fw_get_info(ctypes.byref(self._info))
-        return self._info
+        """A snapshot of the firmware (``pn_fw_get_info``; a new struct: tests read it from another thread)."""
+        i = FwInfo()
+        self.lib.pn_fw_get_info(ctypes.byref(i))
+        return i
 
     def rx(self, data: bytes) -> None:
         """Bytes from the host, through the byte-received callback ``pn_fw_rx_byte``."""
@@ -281,6 +282,7 @@ class FirmwareEmulator(Emulator):
                  faults: FaultPlan | FaultInjector | None = None, record: bool = False, log=None):
         super().__init__(device, transport, mode=mode, faults=faults, record=record, log=log)
         self._rx_carry = bytearray()
+        self._rx_raw = False        # a run without delimiter is being passed on raw (the firmware rejects it)
         self._plant_due = False     # the plant still has to be integrated over the current period
 
     # -- clocks ----------------------------------------------------------------------------------
@@ -428,10 +430,13 @@ class FirmwareEmulator(Emulator):
         buf = self._rx_carry + data
         parts = bytes(buf).split(b"\x00")
         self._rx_carry = bytearray(parts[-1])
-        if len(self._rx_carry) > 512:            # no delimiter: let the firmware see the run (too_long)
-            dev.rx(bytes(self._rx_carry))
-            self._rx_carry.clear()
         for body in parts[:-1]:
+            if self._rx_raw:                     # the end of that run, as it came
+                self._rx_raw = False
+                dev.rx(body + b"\x00")
+                dev.process_rx()
+                self._flush(from_tick=False)
+                continue
             if not body:
                 continue
             item = decode_frame(body)
@@ -467,11 +472,16 @@ class FirmwareEmulator(Emulator):
             self._flush(from_tick=False)
             if self.mode == "lockstep" and not self._tick_if_due(t_rx):
                 raise TransportClosed(self.transport.url)
+        if len(self._rx_carry) > 2 * MAX_FRAME_BYTES:   # no delimiter: the firmware sees the run (too_long)
+            dev.rx(bytes(self._rx_carry))
+            self._rx_carry.clear()
+            self._rx_raw = True
 
     def _host_gone(self) -> None:
         dev: FirmwareDevice = self.device
         was = dev.state.name
         self._rx_carry.clear()
+        self._rx_raw = False
         dev.host_disconnected()
         self.counters["host_disconnects"] += 1
         if self.log is not None:
