@@ -10,10 +10,11 @@ sends and its final flush; not the start-up of the process) and the overhead
 ``median(with) / median(without) - 1``.  Also the process wall times (start-up
 included) and the number of live sends.
 
-``--inside`` measures instead, in one process on the simulator, the time spent inside
-the live view's calls (sampling, sending, the final flush) as a share of the run's wall
-time: the direct cost, steady on a loaded machine where the wall-time difference is not
-(it leaves out rerun's own threads, which the wall-time comparison includes).
+``--inside`` measures instead, in one process on the simulator (no process start-up in
+the figures), runs with and without the view alternately: the time spent inside the live
+view's calls (sampling, sending, the final flush) as a share of the run's wall time (the
+direct cost, steady on a loaded machine where wall-time differences are not), and the
+runs' wall and CPU times (all threads, rerun's included).
 
 Usage::
 
@@ -101,9 +102,10 @@ def run_once(backend: str, axis: str, out: Path, view_url: str | None) -> dict:
     finally:
         if emu is not None:
             stop(emu)
-    if res.returncode not in (0, 1):
-        raise RuntimeError(f"pncli run failed ({res.returncode}): {res.stderr.strip()[-500:]}")
-    summary = json.loads(res.stdout)
+    try:
+        summary = json.loads(res.stdout)
+    except ValueError:
+        raise RuntimeError(f"pncli run failed ({res.returncode}): {res.stderr.strip()[-500:]}") from None
     summary["process_wall_s"] = wall
     return summary
 
@@ -111,17 +113,20 @@ def run_once(backend: str, axis: str, out: Path, view_url: str | None) -> dict:
 def measure(backend: str, axis: str, repeats: int, url: str) -> dict:
     walls = {"without": [], "with": []}
     procs = {"without": [], "with": []}
-    status, live = set(), []
+    status, live, aborted = set(), [], []
     with tempfile.TemporaryDirectory() as d:
         for r in range(repeats):
             order = ("without", "with") if r % 2 == 0 else ("with", "without")
             for what in order:
                 s = run_once(backend, axis, Path(d) / f"{what}{r}", url if what == "with" else None)
+                status.add(s["status"])
+                if s["status"] != "completed":  # e.g. a link lost on a loaded machine: not a wall time
+                    aborted.append({"with_view": what == "with", "reason": s.get("reason", "")})
+                    continue
                 walls[what].append(s["wall_s"])
                 if what == "with":
                     live.append(s.get("live_view", {}))
                 procs[what].append(s["process_wall_s"])
-                status.add(s["status"])
     med = {k: statistics.median(v) for k, v in walls.items()}
     pmed = {k: statistics.median(v) for k, v in procs.items()}
     return {"backend": backend, "axis": axis, "repeats": repeats, "statuses": sorted(status),
@@ -130,14 +135,15 @@ def measure(backend: str, axis: str, repeats: int, url: str) -> dict:
             "overhead_pct": round(100 * (med["with"] / med["without"] - 1), 2),
             "median_process_wall_s_without": round(pmed["without"], 3),
             "median_process_wall_s_with": round(pmed["with"], 3),
-            "live_view": live[-1] if live else {}}
+            "live_view": live[-1] if live else {}, "aborted_runs": aborted}
 
 
 def measure_inside(axis: str, repeats: int, url: str) -> dict:
-    """In this process (simulator): the time spent inside the live view's calls
-    (:meth:`LiveView.tick`, which sends every ``flush_s``, and :meth:`LiveView.close`)
-    against the run's wall time, medians over ``repeats`` runs with the view.  It leaves
-    out rerun's own threads (encoding, gRPC), which the wall-time comparison includes."""
+    """In this process (simulator), runs with and without the live view alternately: the
+    time spent inside the live view's calls (:meth:`LiveView.tick`, which samples and
+    sends, and :meth:`LiveView.close`) as a share of the run's wall time, and the run's
+    wall and CPU times (``time.process_time``: every thread of the process, rerun's
+    encoding and gRPC threads included), medians over ``repeats`` pairs."""
     from pncli.experiments.registry import get_experiment
     from pncli.experiments.runner import RunOptions, run_experiment
     from pncli.recorder import live
@@ -154,25 +160,35 @@ def measure_inside(axis: str, repeats: int, url: str) -> dict:
         return g
     for n, f in originals.items():
         setattr(live.LiveView, n, timed(f))
-    shares, walls, inside = [], [], []
+    res = {"with": {"wall": [], "cpu": [], "inside": []}, "without": {"wall": [], "cpu": [], "inside": []}}
     try:
         cls = get_experiment("step-response")
         overrides = {} if axis == "all" else {"axes": [axis]}
         with tempfile.TemporaryDirectory() as d:
-            for r in range(repeats + 1):  # the first one warms up (JIT, imports)
-                spent[0] = 0.0
-                s = run_experiment(cls, RunOptions(experiment="step-response", out=Path(d) / f"r{r}", progress=False,
-                                                   overrides=overrides, view_connect=url))
-                if r:
-                    walls.append(s["wall_s"])
-                    inside.append(spent[0])
-                    shares.append(100 * spent[0] / s["wall_s"])
+            for r in range(repeats + 1):  # the first pair warms up (JIT, imports)
+                for what in (("with", "without") if r % 2 else ("without", "with")):
+                    spent[0] = 0.0
+                    c0 = time.process_time()
+                    s = run_experiment(cls, RunOptions(experiment="step-response", out=Path(d) / f"{what}{r}",
+                                                       progress=False, overrides=overrides,
+                                                       view_connect=url if what == "with" else None))
+                    cpu = time.process_time() - c0
+                    if r:
+                        res[what]["wall"].append(s["wall_s"])
+                        res[what]["cpu"].append(cpu)
+                        res[what]["inside"].append(spent[0])
     finally:
         for n, f in originals.items():
             setattr(live.LiveView, n, f)
+    med = {w: {k: statistics.median(v) for k, v in d.items()} for w, d in res.items()}
+    shares = [100 * i / w for i, w in zip(res["with"]["inside"], res["with"]["wall"])]
     return {"backend": "sim", "axis": axis, "repeats": repeats,
-            "median_run_wall_s": round(statistics.median(walls), 3),
-            "median_inside_live_view_s": round(statistics.median(inside), 4),
+            "median_run_wall_s_without": round(med["without"]["wall"], 3),
+            "median_run_wall_s_with": round(med["with"]["wall"], 3),
+            "wall_overhead_pct": round(100 * (med["with"]["wall"] / med["without"]["wall"] - 1), 2),
+            "median_cpu_s_without": round(med["without"]["cpu"], 3), "median_cpu_s_with": round(med["with"]["cpu"], 3),
+            "cpu_overhead_pct": round(100 * (med["with"]["cpu"] / med["without"]["cpu"] - 1), 2),
+            "median_inside_live_view_s": round(med["with"]["inside"], 4),
             "median_inside_percent_of_run": round(statistics.median(shares), 2),
             "inside_percent_of_run": [round(x, 2) for x in shares]}
 
@@ -199,9 +215,11 @@ def main(argv=None) -> int:
         if a.json:
             print(json.dumps(res, indent=2))
         else:
-            print(f"live view: {res['median_inside_live_view_s']:.3f} s inside its calls of a "
-                  f"{res['median_run_wall_s']:.2f} s run = {res['median_inside_percent_of_run']:.1f} % (median of "
-                  f"{res['repeats']})")
+            print(f"live view: {res['median_inside_live_view_s']:.3f} s inside its calls = "
+                  f"{res['median_inside_percent_of_run']:.1f} % of the run; run wall {res['median_run_wall_s_without']:.3f}"
+                  f" -> {res['median_run_wall_s_with']:.3f} s ({res['wall_overhead_pct']:+.1f} %), CPU "
+                  f"{res['median_cpu_s_without']:.3f} -> {res['median_cpu_s_with']:.3f} s "
+                  f"({res['cpu_overhead_pct']:+.1f} %); medians of {res['repeats']} pairs")
         return 0
     if a.json:
         print(json.dumps(out, indent=2))
