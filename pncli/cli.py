@@ -107,7 +107,8 @@ def run():
 
 
 @run.command("step-response", short_help="Fig. 8: positioning step responses against Eq. 1.")
-@click.option("--axis", default=None, help="Run one axis only: x, y, z, roll, pitch or yaw.")
+@click.option("--axis", default=None, help="Run one axis only: x, y, z, roll, pitch or yaw.",
+              shell_complete=lambda ctx, param, incomplete: [a for a in _AXES if a.startswith(incomplete)])
 @_common_run_options
 def run_step_response(axis, as_json, **kw):
     """Fig. 8: step responses of x, y, z (a) and roll, pitch, yaw (b) against Eq. 1.
@@ -264,7 +265,7 @@ _DPI = click.option("--dpi", type=click.FloatRange(min=1), default=None,
 
 
 @cli.command()
-@click.argument("log")
+@click.argument("log", type=click.Path())
 @click.option("--out", type=click.Path(), default=None, help="Folder for the figures (default: beside the record).")
 @_FIG_FORMAT
 @_DPI
@@ -296,8 +297,8 @@ def _fmt(v) -> str:
 
 
 @cli.command()
-@click.argument("log_a")
-@click.argument("log_b")
+@click.argument("log_a", type=click.Path())
+@click.argument("log_b", type=click.Path())
 @click.option("--out", type=click.Path(), default=".", show_default=True, help="Folder for the overlay figures.")
 @click.option("--json", "as_json", is_flag=True, help="Print both runs' metrics, checks and differences as JSON.")
 @_FIG_FORMAT

@@ -22,7 +22,9 @@ def common_run_options(f):
     """The options every ``pncli run`` accepts."""
     opts = [
         click.option("--backend", default="sim", show_default=True, metavar="sim|serial",
-                     help="Where to run: the simulated rig or a rig on a serial port."),
+                     help="Where to run: the simulated rig or a rig on a serial port.",
+                     shell_complete=lambda ctx, param, incomplete: [b for b in ("sim", "serial")
+                                                                    if b.startswith(incomplete)]),
         click.option("--port", default=None, help="Serial device path or socket://host:port (serial backend)."),
         click.option("--seed", type=int, default=0, show_default=True, help="Seed of the simulator's sensor noise."),
         click.option("--out", type=click.Path(), default=None, help="Run folder (default: logs/<time>-<experiment>)."),

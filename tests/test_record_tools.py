@@ -78,3 +78,22 @@ def test_compare_json_both_runs_and_differences(runs, capsys, tmp_path):
     assert doc["figures"] and all(f.endswith(".png") for f in doc["figures"])
     code, out, _ = _cli(capsys, "compare", a["log"], b["log"], "--out", tmp_path)
     assert code == 0 and "z.rms_dev_pct" in out and "B - A" in out
+
+
+def test_shell_completion_of_axis_backend_and_log(tmp_path):
+    import os
+    import subprocess
+    import sys
+    (tmp_path / "run1").mkdir()
+
+    def complete(words, cword):
+        env = dict(os.environ, _PNCLI_COMPLETE="bash_complete", COMP_WORDS=" ".join(words), COMP_CWORD=str(cword))
+        out = subprocess.run([sys.executable, "-c", "from pncli.cli import main; main()"], env=env, cwd=tmp_path,
+                             capture_output=True, text=True, timeout=60).stdout
+        return [ln.split(",", 1)[1] for ln in out.splitlines() if "," in ln]
+    assert complete(["pncli", "run", "step-response", "--axis", "r"], 4) == ["roll"]
+    assert complete(["pncli", "run", "step-response", "--backend", "s"], 4) == ["sim", "serial"]
+    assert "file" in subprocess.run(
+        [sys.executable, "-c", "from pncli.cli import main; main()"],
+        env=dict(os.environ, _PNCLI_COMPLETE="bash_complete", COMP_WORDS="pncli info ru", COMP_CWORD="2"),
+        cwd=tmp_path, capture_output=True, text=True, timeout=60).stdout  # paths completed by the shell

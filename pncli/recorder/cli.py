@@ -49,7 +49,7 @@ def _window(rd, start_s, end_s, topics):
 
 
 @click.command("replay")
-@click.argument("log")
+@click.argument("log", type=click.Path())
 @click.option("--spawn", "spawn", is_flag=True, help="Start a rerun viewer (default).")
 @click.option("--connect", "connect", metavar="URL", default=None,
               help="Send to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.")
@@ -99,7 +99,7 @@ def logs_group(ctx, logs_dir, as_json):
 
 
 @logs_group.command("recover")
-@click.argument("log")
+@click.argument("log", type=click.Path())
 @click.option("--out", default=None, metavar="PATH",
               help="Write the recovered record here (default: in place, original kept as *.truncated).")
 def recover_command(log, out):
@@ -118,7 +118,7 @@ def recover_command(log, out):
 
 
 @click.command("export")
-@click.argument("log")
+@click.argument("log", type=click.Path())
 @click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default="csv", show_default=True)
 @click.option("--out", "out_dir", default=None, metavar="DIR",
               help="Output folder (default: <folder of LOG>/export).")
@@ -144,7 +144,7 @@ def export_command(log, fmt, out_dir, names, start_s, end_s, topics, as_json):
 
 
 @click.command("info")
-@click.argument("log")
+@click.argument("log", type=click.Path())
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
 def info_command(log, as_json):
     """What the record LOG holds: topics (schema, count, rate), time range, the run's
