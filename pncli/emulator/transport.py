@@ -118,7 +118,14 @@ class PtyTransport(Transport):
     def wait_readable(self, timeout: float) -> bool:
         if self.closed:
             raise TransportClosed(self.url)
-        ev = self._poll.poll(max(0.0, timeout) * 1e3)
+        t0 = time.perf_counter()
+        # select has microsecond resolution (poll only milliseconds: the device clock would
+        # lag); a hang-up also makes the master readable, and poll(0) tells the two apart
+        r, _, _ = select.select([self.master], [], [], max(0.0, timeout))
+        if not r:
+            self._peer = True               # a host has the slave open (no hang-up)
+            return False
+        ev = self._poll.poll(0)
         mask = ev[0][1] if ev else 0
         if mask & select.POLLIN:
             self._peer = True
@@ -127,9 +134,8 @@ class PtyTransport(Transport):
             if self._peer:
                 self._peer = False
                 self.hangups += 1
-            time.sleep(max(0.0, timeout))   # no host: a hang-up is reported at once, wait anyway
-            return False
-        self._peer = True                   # a host has the slave open (no hang-up)
+            # no host: the hang-up is reported at once; wait out the timeout anyway
+            time.sleep(max(0.0, timeout - (time.perf_counter() - t0)))
         return False
 
     def read(self) -> bytes:
