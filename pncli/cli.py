@@ -323,8 +323,9 @@ def main(argv=None) -> None:
         sys.exit(rv if isinstance(rv, int) else 0)
     except click.exceptions.Exit as e:
         sys.exit(e.exit_code)
-    except click.exceptions.Abort:
-        click.echo("error: aborted", err=True)
+    except click.exceptions.Abort as e:
+        sig = getattr(e.__cause__, "signame", None)    # SIGTERM/SIGHUP (pncli.experiments.signals)
+        click.echo(f"error: terminated by {sig}" if sig else "error: aborted", err=True)
         sys.exit(130)
     except click.ClickException as e:
         click.echo(f"error: {e.format_message()}", err=True)
