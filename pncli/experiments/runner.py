@@ -225,8 +225,7 @@ def _run_experiment(exp_cls, opts: RunOptions, progress_factory, term) -> dict:
         if status == "completed":
             status, reason, exit_code = "aborted", f"analysis failed: {type(exc).__name__}: {exc}", 2
     link = backend.link_metrics() if hasattr(backend, "link_metrics") else None
-    if link is not None and status == "completed":
-        metrics = dict(metrics, link=link)
+    if link is not None and status == "completed":   # the link's metrics are summary["link"]
         checks = list(checks) + link_checks(link, efile.checks)
     summary = {
         "experiment": exp_cls.name,
