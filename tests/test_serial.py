@@ -211,7 +211,8 @@ def test_closed_port_is_link_lost():
     with emulator("lockstep", plan=plan) as emu:
         b = SerialBackend(emu.transport.url)
         b.connect()
-        with pytest.raises(LinkLost, match=r"closed|no valid sample"):
+        # (reconnecting may find another emulator on the freed pty path: a new boot id, refused)
+        with pytest.raises(LinkLost, match=r"closed|no valid sample|rebooted during the outage"):
             _run(b, 30)
         b.disconnect()
 

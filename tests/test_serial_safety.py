@@ -359,7 +359,8 @@ def test_a_port_that_stays_gone_ends_the_run_after_the_reconnection_bound(tmp_pa
     with emulator(plan=plan) as emu:
         s = run_open_loop(emu, tmp_path)
     assert s["status"] == "aborted" and s["exit_code"] == 3
-    assert "reconnection failed" in s["reason"]
+    # (or, on a shared machine, another emulator took the freed pty path: a new boot id, refused)
+    assert "reconnection failed" in s["reason"] or "rebooted during the outage" in s["reason"]
     assert not open_record(s["record"]).truncated
 
 

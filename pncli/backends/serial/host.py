@@ -37,6 +37,7 @@ from pncli.backends.serial.messages import (
     DUTY_FULL_SCALE, NO_SEQ, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault,
     FaultFlag, Hello, HelloAck, HelloAckFlag, MsgType, Sample, Status, StatusCode,
 )
+from pncli.backends.serial.ledger import CommandLedger
 from pncli.backends.serial.port import DEFAULT_BAUDRATE, open_port
 from pncli.backends.serial.stats import LatencyRecorder
 from pncli.errors import DeviceFault, PncliError
@@ -136,7 +137,7 @@ class SerialBackend(Backend):
         self._intervals = LatencyRecorder()
         self._n = dict(samples_received=0, samples_used=0, samples_stale=0, frames_lost=0, duplicates=0,
                        samples_resent=0, commands_sent=0, late_commands=0, deadline_misses=0,
-                       commands_run=0, commands_not_applied=0, commands_unverified=0, link_lost=0,
+                       commands_run=0, link_lost=0,
                        reconnects=0, reboots_detected=0, bytes_received=0, faults_reported=0,
                        watchdog_trips=0, rearms=0, arm_requests=0, disarm_requests=0, retransmissions=0)
         self._corrupt_before = 0
@@ -145,7 +146,8 @@ class SerialBackend(Backend):
         self._events: list[tuple[int, str]] = []
         self._in_run = False           # armed and confirmed once: commands are accounted
         self._run_first_seq: int | None = None
-        self._run_base: dict = dict(self._n)
+        self._ledger = CommandLedger()
+        self._run_base: dict = {}
         self._arm_wanted = False
         self.disarmed_on_exit: bool | None = None
         self.connected_seq: int | None = None
@@ -171,7 +173,6 @@ class SerialBackend(Backend):
         self._bad_state_seen = False
         self._left_armed: Sample | None = None
         self._resend_asked = False
-        self._unapplied: set[int] = set()       # run commands whose fate is not known yet
         self._lost: str | None = None
         self._rebooted = False
         self._ack: HelloAck | None = None
@@ -467,8 +468,7 @@ class SerialBackend(Backend):
         if self._cmd_for is not None and self._cmd_for == s.seq - 1 and self._in_run:
             if s.applied_seq != self._cmd_for:
                 self._n["deadline_misses"] += 1
-        if self._unapplied:
-            self._settle_commands(s)
+        self._ledger.sample(s.seq, -1 if s.applied_seq == NO_SEQ else int(s.applied_seq))
         if self._newest is not None:
             self._n["samples_stale"] += 1
         self._newest = (s, now)
@@ -490,22 +490,8 @@ class SerialBackend(Backend):
             if not self._in_run:
                 self._in_run = True
                 self._run_first_seq = s.seq
-                self._run_base = dict(self._n)       # the link metrics count from here
+                self._run_base = self.counters()     # the link metrics count from here
             self._event(s.seq, f"armed at tick {s.seq} (STATUS OK, sample ARMED, command {s.applied_seq} applied)")
-
-    def _settle_commands(self, s: Sample) -> None:
-        """Decide the fate of the commands sent during the run from ``applied_seq`` (section 7.1)."""
-        a = -1 if s.applied_seq == NO_SEQ else int(s.applied_seq)
-        for c in sorted(self._unapplied):
-            if c + 1 > s.seq:
-                break                                  # not due yet
-            self._unapplied.discard(c)
-            if a == c:
-                continue                               # applied
-            if c + 1 == s.seq or a < c:
-                self._n["commands_not_applied"] += 1   # due at this tick, or never latched
-            else:
-                self._n["commands_unverified"] += 1    # its tick's sample was lost; superseded since
 
     # -- the control loop ---------------------------------------------------------------------
     def _link_deadline(self) -> float:
@@ -641,7 +627,7 @@ class SerialBackend(Backend):
                 or self._n["reconnects"] >= self.max_reconnects or self.reconnect_s <= 0:
             return False
         boot, last = self.device.boot_id, self._last_seq
-        self._n["commands_unverified"] += len(self._unapplied)
+        self._ledger.abandon()
         t0 = time.perf_counter()
         self._event(last, f"link lost after tick {last}: {reason.removeprefix(self.port + ': ')}; reconnecting")
         self._close_port()
@@ -705,7 +691,7 @@ class SerialBackend(Backend):
         self._n["commands_sent"] += 1
         if self._in_run:
             self._n["commands_run"] += 1
-            self._unapplied.add(seq)
+            self._ledger.sent(seq)
         if self._obs is not None and not self._answered:
             lat = now - self._obs[1]
             self._latency.add(lat)
@@ -736,7 +722,7 @@ class SerialBackend(Backend):
         (sequence gaps), ``duplicates``, ``reconnects``, ``rearms``, ``watchdog_trips``;
         and the percentages the checks use.
         """
-        n = {k: v - self._run_base.get(k, 0) for k, v in self._n.items()}
+        n = {k: v - self._run_base.get(k, 0) for k, v in self.counters().items()}
         ticks = 0 if self._run_first_seq is None or self._last_seq is None else self._last_seq - self._run_first_seq + 1
         cmds = n["commands_run"]
         pct = (lambda a, b: 100.0 * a / b if b else 0.0)
@@ -775,8 +761,13 @@ class SerialBackend(Backend):
             "sample_interval_median_ms": iv["median"], "sample_interval_max_ms": iv["max"],
             "disarmed_on_exit": self.disarmed_on_exit,
         }
-        out.update(self._n)
+        out.update(self.counters())
         return out
+
+    def counters(self) -> dict:
+        """Every counter of the backend since it was created (across reconnects)."""
+        return dict(self._n, commands_not_applied=self._ledger.not_applied,
+                    commands_unverified=self._ledger.unverified)
 
     def describe(self) -> dict:
         ack = self.device
