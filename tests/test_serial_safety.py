@@ -22,9 +22,9 @@ import pytest
 
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend
-from pncli.backends.serial.codec import StreamDecoder, encode
+from pncli.backends.serial.codec import StreamDecoder
 from pncli.backends.serial.messages import (PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm,
-                                            FaultFlag, Hello, HelloAck, Sample, Status, StatusCode)
+                                            Hello, HelloAck, Sample, Status, StatusCode)
 from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
 from pncli.errors import ConfigError, DeviceFault
 from pncli.experiments.registry import get_experiment
@@ -197,10 +197,10 @@ def test_commands_not_applied_are_counted_from_applied_seq():
     plan = FaultPlan(seed=4, drop_command=0.05, start_tick=10)
     with emulator("realtime", plan=plan) as emu:
         with SerialBackend(emu.transport.url, auto_rearm=True) as b:
-            o = b.arm()
+            b.arm()
             for _ in range(150):
                 b.send_action(np.full(6, 0.3))
-                o = b.get_observation()
+                b.get_observation()
             link = b.link_metrics()
     dropped = emu.injector.counts().get("drop_command", 0)
     assert dropped >= 3
