@@ -209,6 +209,21 @@ def test_commands_not_applied_are_counted_from_applied_seq():
     assert link["not_applied_pct"] == pytest.approx(100 * link["not_applied"] / link["commands"])
 
 
+def test_command_ledger_settles_each_command_from_applied_seq():
+    from pncli.backends.serial.ledger import CommandLedger
+    led = CommandLedger()
+    for c in range(6):
+        led.sent(c)
+    led.sample(1, 0)        # command 0 applied at tick 1
+    led.sample(2, 0)        # command 1 due at tick 2, the device still shows 0: not applied
+    led.sample(4, 3)        # sample 3 lost; 4 shows 3: command 2 may have run at tick 3 -> unverified
+    led.sample(6, -1)       # sample 5 lost; 6 shows none (vented): 4 and 5 were not applied
+    assert (led.not_applied, led.unverified, led.pending) == (3, 1, set())
+    led.sent(6)
+    led.abandon()
+    assert led.unverified == 2 and not led.pending
+
+
 def test_a_run_whose_commands_were_not_applied_fails_its_link_check(tmp_path, monkeypatch):
     from pncli.cli_common import report_run
     set_backend_defaults(monkeypatch, max_rearms=20)
