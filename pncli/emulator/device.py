@@ -102,8 +102,9 @@ class DeviceModel:
         Announce lock-step mode in HELLO_ACK and resend the current SAMPLE after it.
     protocol_version, schema_hash : int, optional
         What the device announces (fault injection: a wrong value).
-    boot_seed : int
-        Seed of the boot ids.
+    boot_seed : int, optional
+        Seed of the boot ids (default: drawn from the OS, as a firmware draws its boot id:
+        two emulators must not look like one device to a host that reconnects).
 
     Attributes
     ----------
@@ -118,7 +119,7 @@ class DeviceModel:
     def __init__(self, rig: RigParams, seed: int = 0, initial: str = "vented", *,
                  watchdog_ticks: int = WATCHDOG_TICKS, calibration: DeviceCalibration | None = None,
                  lockstep: bool = False, protocol_version: int | None = None, schema_hash: int | None = None,
-                 boot_seed: int = 0):
+                 boot_seed: int | None = None):
         self.rig = rig
         warm_up(rig)  # compile before serving: a compile must not look like a stalled device
         self.plant = SimulatedRig(rig, seed=seed, initial=initial)

@@ -74,7 +74,7 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
     injector = FaultInjector(plan, on_fault=on_fault)
     device = DeviceModel(rig, seed=seed, initial=initial, lockstep=(mode == "lockstep"),
                          protocol_version=plan.protocol_version if plan else None,
-                         schema_hash=plan.schema_hash if plan else None, boot_seed=seed)
+                         schema_hash=plan.schema_hash if plan else None)
     try:
         if tcp:
             try:
