@@ -149,7 +149,8 @@ TRIP = {"events": [{"tick": 150, "kind": "drop_commands", "ticks": 5}]}
 
 
 def test_watchdog_trip_mid_run_is_an_event_and_is_rearmed(tmp_path, monkeypatch):
-    set_backend_defaults(monkeypatch, max_rearms=20)    # a loaded machine may add trips of its own
+    # a loaded machine may add trips and link losses of its own
+    set_backend_defaults(monkeypatch, max_rearms=20, max_reconnects=20)
     emu = EmulatorProcess(tmp_path, plan=TRIP)
     try:
         s = run_open_loop(emu, tmp_path, duration_s=4.0)
@@ -158,7 +159,7 @@ def test_watchdog_trip_mid_run_is_an_event_and_is_rearmed(tmp_path, monkeypatch)
     assert st["faults_injected"] == {"drop_commands": 1} and st["commands_muted"] >= 3
     trips = st["device_watchdog_trips"]
     assert trips >= 1 and st["device_state"] == "DISARMED"
-    assert s["status"] == "completed", s["reason"]
+    assert s["status"] == "completed", (s["reason"], s["device_events"])
     link = s["link"]
     # every trip the host saw (a trip during a reconnection is cleared by its DISARM) was re-armed
     seen = link["watchdog_trips"]
@@ -281,11 +282,11 @@ def _start(out, *args):
                             stderr=subprocess.PIPE, env=env)
 
 
-def _wait_for_ticks(out, proc, n=100, timeout=90):
+def _wait_for_ticks(out, proc, min_bytes=200_000, timeout=90):
     t0 = time.time()
     while time.time() - t0 < timeout:
         rec = out / "record.mcap"
-        if rec.exists() and rec.stat().st_size > 200_000:
+        if rec.exists() and rec.stat().st_size > min_bytes:
             return
         if proc.poll() is not None:
             raise AssertionError(f"run ended early: {proc.stderr.read().decode()[-500:]}")
@@ -311,7 +312,9 @@ def test_sigterm_on_a_serial_run_disarms_the_device(tmp_path):
     try:
         out = tmp_path / "run"
         p = _start(out, "--backend", "serial", "--port", emu.url, "--axis", "z")
-        _wait_for_ticks(out, p)
+        # the record exists once the run has its signal handlers; the run then lasts 8 s
+        _wait_for_ticks(out, p, min_bytes=0)
+        time.sleep(1.0)
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=60) == 130
     finally:
