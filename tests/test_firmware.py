@@ -506,11 +506,13 @@ def test_reboot_of_the_firmware_mid_run_aborts_with_exit_3(tmp_path, fwlib):
 def test_lockstep_retransmission_recovers_lost_frames_with_the_firmware(tmp_path, fwlib, plan):
     with fw_emulator(fwlib, plan=FaultPlan.from_dict(plan)) as emu:
         s = _open_loop(emu.transport.url, tmp_path, duration_s=2.0)
-        lost = len(emu.injector.log)
+        log = list(emu.injector.log)
         resent = emu.device.counters["samples_resent"]
-    assert lost >= 2
     assert s["status"] == "completed", s["reason"]
     link = s["link"]
+    # the faults that hit the run's exchanges (one may land on the closing DISARM, after the last tick)
+    lost = sum(1 for r in log if r.tick < link["ticks"])
+    assert lost >= 2
     assert link["retransmissions"] >= lost and link["frames_lost"] == 0 and link["not_applied"] == 0
     assert "drop_command" not in plan or resent >= 1     # the firmware sent SAMPLE k again (section 7.4)
     assert _armed_and_applied(s)

@@ -22,9 +22,9 @@ import pytest
 
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend
-from pncli.backends.serial.codec import StreamDecoder, encode
+from pncli.backends.serial.codec import StreamDecoder
 from pncli.backends.serial.messages import (PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm,
-                                            FaultFlag, Hello, HelloAck, Sample, Status, StatusCode)
+                                            Hello, HelloAck, Sample, Status, StatusCode)
 from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
 from pncli.errors import ConfigError, DeviceFault
 from pncli.experiments.registry import get_experiment
@@ -149,7 +149,8 @@ TRIP = {"events": [{"tick": 150, "kind": "drop_commands", "ticks": 5}]}
 
 
 def test_watchdog_trip_mid_run_is_an_event_and_is_rearmed(tmp_path, monkeypatch):
-    set_backend_defaults(monkeypatch, max_rearms=20)    # a loaded machine may add trips of its own
+    # a loaded machine may add trips and link losses of its own
+    set_backend_defaults(monkeypatch, max_rearms=20, max_reconnects=20)
     emu = EmulatorProcess(tmp_path, plan=TRIP)
     try:
         s = run_open_loop(emu, tmp_path, duration_s=4.0)
@@ -158,7 +159,7 @@ def test_watchdog_trip_mid_run_is_an_event_and_is_rearmed(tmp_path, monkeypatch)
     assert st["faults_injected"] == {"drop_commands": 1} and st["commands_muted"] >= 3
     trips = st["device_watchdog_trips"]
     assert trips >= 1 and st["device_state"] == "DISARMED"
-    assert s["status"] == "completed", s["reason"]
+    assert s["status"] == "completed", (s["reason"], s["device_events"])
     link = s["link"]
     # every trip the host saw (a trip during a reconnection is cleared by its DISARM) was re-armed
     seen = link["watchdog_trips"]
@@ -197,16 +198,31 @@ def test_commands_not_applied_are_counted_from_applied_seq():
     plan = FaultPlan(seed=4, drop_command=0.05, start_tick=10)
     with emulator("realtime", plan=plan) as emu:
         with SerialBackend(emu.transport.url, auto_rearm=True) as b:
-            o = b.arm()
+            b.arm()
             for _ in range(150):
                 b.send_action(np.full(6, 0.3))
-                o = b.get_observation()
+                b.get_observation()
             link = b.link_metrics()
     dropped = emu.injector.counts().get("drop_command", 0)
     assert dropped >= 3
     # each lost command is one the device did not apply (unless its tick's sample was lost too)
     assert dropped - link["unverified"] <= link["not_applied"] <= dropped + link["late"]
     assert link["not_applied_pct"] == pytest.approx(100 * link["not_applied"] / link["commands"])
+
+
+def test_command_ledger_settles_each_command_from_applied_seq():
+    from pncli.backends.serial.ledger import CommandLedger
+    led = CommandLedger()
+    for c in range(6):
+        led.sent(c)
+    led.sample(1, 0)        # command 0 applied at tick 1
+    led.sample(2, 0)        # command 1 due at tick 2, the device still shows 0: not applied
+    led.sample(4, 3)        # sample 3 lost; 4 shows 3: command 2 may have run at tick 3 -> unverified
+    led.sample(6, -1)       # sample 5 lost; 6 shows none (vented): 4 and 5 were not applied
+    assert (led.not_applied, led.unverified, led.pending) == (3, 1, set())
+    led.sent(6)
+    led.abandon()
+    assert led.unverified == 2 and not led.pending
 
 
 def test_a_run_whose_commands_were_not_applied_fails_its_link_check(tmp_path, monkeypatch):
@@ -275,11 +291,11 @@ def _start(out, *args):
                             stderr=subprocess.PIPE, env=env)
 
 
-def _wait_for_ticks(out, proc, n=100, timeout=90):
+def _wait_for_ticks(out, proc, min_bytes=200_000, timeout=90):
     t0 = time.time()
     while time.time() - t0 < timeout:
         rec = out / "record.mcap"
-        if rec.exists() and rec.stat().st_size > 200_000:
+        if rec.exists() and rec.stat().st_size > min_bytes:
             return
         if proc.poll() is not None:
             raise AssertionError(f"run ended early: {proc.stderr.read().decode()[-500:]}")
@@ -305,7 +321,9 @@ def test_sigterm_on_a_serial_run_disarms_the_device(tmp_path):
     try:
         out = tmp_path / "run"
         p = _start(out, "--backend", "serial", "--port", emu.url, "--axis", "z")
-        _wait_for_ticks(out, p)
+        # the record exists once the run has its signal handlers; the run then lasts 8 s
+        _wait_for_ticks(out, p, min_bytes=0)
+        time.sleep(1.0)
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=60) == 130
     finally:
@@ -368,7 +386,8 @@ def test_a_port_that_stays_gone_ends_the_run_after_the_reconnection_bound(tmp_pa
     with emulator(plan=plan) as emu:
         s = run_open_loop(emu, tmp_path)
     assert s["status"] == "aborted" and s["exit_code"] == 3
-    assert "reconnection failed" in s["reason"]
+    # (or, on a shared machine, another emulator took the freed pty path: a new boot id, refused)
+    assert "reconnection failed" in s["reason"] or "rebooted during the outage" in s["reason"]
     assert not open_record(s["record"]).truncated
 
 
@@ -381,10 +400,12 @@ def test_lockstep_recovers_lost_frames_by_retransmission(tmp_path, plan):
         t0 = time.perf_counter()
         s = run_open_loop(emu, tmp_path, duration_s=2.0)
         wall = time.perf_counter() - t0
-        lost = len(emu.injector.log)
-    assert lost >= 2
+        log = list(emu.injector.log)
     assert s["status"] == "completed", s["reason"]
     link = s["link"]
+    # the faults that hit the run's exchanges (one may land on the closing DISARM, after the last tick)
+    lost = sum(1 for r in log if r.tick < link["ticks"])
+    assert lost >= 2
     assert link["retransmissions"] >= lost and link["frames_lost"] == 0 and link["not_applied"] == 0
     assert wall < lost * 2.0            # each loss cost a retransmission, not the 2 s link timeout
     assert armed_and_applied(s)

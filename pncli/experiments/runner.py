@@ -429,8 +429,7 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
         if status == "completed":
             status, reason = "aborted", f"analysis failed: {type(exc).__name__}: {exc}"
     link = backend.link_metrics() if hasattr(backend, "link_metrics") else None
-    if link is not None and status == "completed":
-        metrics = dict(metrics, link=link)
+    if link is not None and status == "completed":   # the link's metrics are summary["link"]
         checks = list(checks) + link_checks(link, efile.checks)
     summary = {
         "experiment": exp_cls.name,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import random
 import signal
 import sys
 import threading
@@ -83,13 +84,15 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
             logf.flush()
 
     injector = FaultInjector(plan, on_fault=on_fault)
+    # boot ids are random (two emulators must not share one: a host reconnecting to a reused pty
+    # path would take the other for its own device); the firmware draws its own the same way
     kw = dict(seed=seed, initial=initial, lockstep=(mode == "lockstep"),
               protocol_version=plan.protocol_version if plan else None,
-              schema_hash=plan.schema_hash if plan else None, boot_seed=seed)
+              schema_hash=plan.schema_hash if plan else None)
     if firmware:
         from pncli.emulator.firmware import FirmwareDevice, FirmwareEmulator
         try:
-            device = FirmwareDevice(rig, **kw)      # builds firmware/ (cached) or raises FirmwareUnavailable
+            device = FirmwareDevice(rig, boot_seed=random.getrandbits(32), **kw)  # builds firmware/ (cached)
         except BaseException:
             if logf is not None:
                 logf.close()
