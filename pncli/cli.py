@@ -353,10 +353,12 @@ def _register_commands():
     and propagates: a sub-command never silently disappears."""
     from pncli.backends.serial.cli import COMMANDS as SCOMMANDS
     from pncli.estimation.cli import identify, run_force_estimation
+    from pncli.fitrig.cli import fit_rig_command
     from pncli.recorder.cli import COMMANDS
     for c in COMMANDS:
         cli.add_command(c)
     cli.add_command(identify)
+    cli.add_command(fit_rig_command)
     run.add_command(run_force_estimation)
     for c in SCOMMANDS:
         cli.add_command(c)

@@ -1,0 +1,280 @@
+"""Least squares on scaled, bounded rig parameters, its Jacobian spread over Dask.
+
+The unknowns are ``theta_i = log(p_i / prior_i)``: 0 at the start rig, one unit a
+factor e, so a Jacobian column is the residual's sensitivity to a relative change and
+the columns are comparable.  :func:`scipy.optimize.least_squares` (``trf``, bounds
+from :func:`pncli.fitrig.params.bounds`) gets the Jacobian from :class:`Evaluator`:
+forward differences, one simulation per (parameter, record) pair, all submitted at
+once to the Dask cluster (or run in this process with ``workers=0``).
+
+Identifiability (docs/fit-rig.md):
+
+1. at the start rig, the parameters whose columns make the Jacobian near singular
+   (smallest singular value below ``rcond`` times the largest, the parameter with the
+   largest share of that singular vector first) are named and left at their prior;
+2. after the fit, a parameter whose standard error exceeds ``max_rel_se`` of its value
+   (``cov = s^2 (J^T J)^-1``, ``s^2`` the residual mean square) is also put back to its
+   prior and the others refitted.  Pairs with ``|correlation| > 0.9`` are reported.
+
+The standard errors assume white residuals; model error and the replay's window
+starts make them correlated, so they are lower bounds (docs/fit-rig.md).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from pncli.errors import PncliError
+from pncli.fitrig.params import PARAMETERS, bounds, get_value, with_values
+from pncli.fitrig.records import FitRecord
+from pncli.fitrig.simulate import ReplayOptions, rest_offsets, residual, sensor_sigma
+from pncli.plant.params import RigParams
+
+__all__ = ["FitConfig", "FitResult", "Evaluator", "fit_rig", "fit_core", "check_priors", "record_residual", "rms_report"]
+
+
+def record_residual(rig: RigParams, rec: FitRecord, opts: ReplayOptions, sigma, offsets) -> np.ndarray:
+    """One simulation (a Dask task): the weighted residual of ``rec`` on ``rig``."""
+    return residual(rig, rec, opts, sigma, offsets)
+
+
+class Evaluator:
+    """Runs the simulations of a batch of candidate rigs over every record.
+
+    ``client`` is a :class:`dask.distributed.Client` (the records are scattered to its
+    workers once) or None: everything in this process.
+    """
+
+    def __init__(self, records: list[FitRecord], opts: ReplayOptions, sigma, offsets, client=None):
+        self.records = records
+        self.opts = opts
+        self.sigma = sigma
+        self.offsets = offsets
+        self.client = client
+        self.simulations = 0
+        self._recs = records
+        if client is not None:
+            self._recs = client.scatter(records, broadcast=True)
+
+    def __call__(self, rigs: list[RigParams]) -> list[np.ndarray]:
+        """One concatenated residual (over the records) per rig."""
+        nr = len(self.records)
+        self.simulations += nr * len(rigs)
+        if self.client is None:
+            flat = [record_residual(rg, rec, self.opts, self.sigma, off)
+                    for rg in rigs for rec, off in zip(self.records, self.offsets)]
+        else:
+            futs = [self.client.submit(record_residual, rg, rec, self.opts, self.sigma, off, pure=False)
+                    for rg in rigs for rec, off in zip(self._recs, self.offsets)]
+            flat = self.client.gather(futs)
+        return [np.concatenate(flat[i * nr:(i + 1) * nr]) for i in range(len(rigs))]
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    names: tuple[str, ...]
+    opts: ReplayOptions = ReplayOptions()
+    rel_step: float = 0.03        # forward-difference step in theta (3 %)
+    rcond: float = 1e-3
+    max_rel_se: float = 0.10
+    corr_report: float = 0.9
+    max_nfev: int = 60
+
+
+@dataclass
+class FitResult:
+    names: tuple[str, ...]                # requested
+    fitted: tuple[str, ...]               # estimated
+    unidentified: dict[str, str]          # name -> why it was kept at its prior
+    prior: dict[str, float]
+    value: dict[str, float]
+    rel_se: dict[str, float]              # standard error / value, fitted parameters
+    correlations: list[tuple[str, str, float]]
+    rms_before: float                     # residual RMS in sigmas, fit records
+    rms_after: float
+    rig: RigParams
+    nfev: int = 0
+    simulations: int = 0
+    wall_s: float = 0.0
+    history: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"parameters": list(self.names), "fitted": list(self.fitted), "unidentified": self.unidentified,
+                "prior": self.prior, "value": self.value, "rel_se": self.rel_se,
+                "correlations": [{"a": a, "b": b, "r": r} for a, b, r in self.correlations],
+                "rms_before_sigma": self.rms_before, "rms_after_sigma": self.rms_after, "nfev": self.nfev,
+                "simulations": self.simulations, "wall_s": self.wall_s}
+
+
+def _rms(r) -> float:
+    return float(np.sqrt(np.mean(np.square(r)))) if len(r) else 0.0
+
+
+def _cov(J, s2):
+    JtJ = J.T @ J
+    try:
+        return s2 * np.linalg.inv(JtJ)
+    except np.linalg.LinAlgError:
+        return np.full_like(JtJ, np.inf)
+
+
+def _weak_by_svd(J, names, rcond) -> dict[str, str]:
+    """Drop, one at a time, the parameter dominating the weakest direction while cond > 1/rcond."""
+    active = list(range(len(names)))
+    out = {}
+    while active:
+        Js = J[:, active]
+        norms = np.linalg.norm(Js, axis=0)
+        if np.any(norms == 0):
+            k = int(np.argmin(norms))
+            out[names[active[k]]] = "the records do not respond to it (zero Jacobian column)"
+            active.pop(k)
+            continue
+        _, s, Vt = np.linalg.svd(Js / norms, full_matrices=False)
+        if s[-1] >= rcond * s[0] or len(active) == 1:
+            break
+        k = int(np.argmax(np.abs(Vt[-1])))
+        partners = [names[active[i]] for i in np.argsort(-np.abs(Vt[-1])) if i != k][:2]
+        out[names[active[k]]] = (f"near-singular Jacobian (singular value ratio {s[-1] / s[0]:.1e}); "
+                                 f"confounded with {', '.join(partners)}")
+        active.pop(k)
+    return out
+
+
+def fit_rig(records: list[FitRecord], rig0: RigParams, cfg: FitConfig, client=None, log=None) -> FitResult:
+    """Fit ``cfg.names`` of ``rig0`` to ``records``; see the module docstring."""
+    check_priors(rig0, cfg.names)
+    sigma = sensor_sigma(rig0)
+    offsets = [rest_offsets(r, rig0) for r in records]
+    return fit_core(Evaluator(records, cfg.opts, sigma, offsets, client), rig0, cfg, log)
+
+
+def check_priors(rig0: RigParams, names) -> None:
+    for n in names:
+        if not get_value(rig0, n) > 0:
+            raise PncliError(f"--params {n}: the start rig's value is {get_value(rig0, n):g}; the fit scales "
+                             "from a positive prior (give a start rig with a positive value)")
+
+
+def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
+    """The least squares itself: ``ev(list of rigs) -> list of residual vectors``."""
+    t0 = time.perf_counter()
+    names = tuple(cfg.names)
+    prior = np.array([get_value(rig0, n) for n in names])
+    lo, hi = bounds(rig0, names)
+    say = log or (lambda s: None)
+
+    def rig_at(theta_full):
+        return with_values(rig0, names, prior * np.exp(theta_full))
+
+    def jac_full(theta_full, idx, r0):
+        h = cfg.rel_step
+        rigs = []
+        for i in idx:
+            t = theta_full.copy()
+            # step inside the bounds
+            t[i] = t[i] + h if t[i] + h <= math.log(hi[i] / prior[i]) else t[i] - h
+            rigs.append((rig_at(t), t[i] - theta_full[i]))
+        cols = ev([r for r, _ in rigs])
+        return np.column_stack([(c - r0) / d for c, (_, d) in zip(cols, rigs)])
+
+    theta = np.zeros(len(names))
+    r_prior = ev([rig0])[0]
+    rms_before = _rms(r_prior)
+    say(f"start rig: residual {rms_before:.3g} sigma RMS over {r_prior.size} readings")
+    J0 = jac_full(theta, range(len(names)), r_prior)
+    unident = _weak_by_svd(J0, list(names), cfg.rcond)
+    for n, why in unident.items():
+        say(f"{n}: not identifiable from these records ({why}); kept at its prior")
+    nfev_total = 0
+    res_jac = None
+    r_best = r_prior
+    for _round in range(len(names) + 1):
+        idx = [i for i, n in enumerate(names) if n not in unident]
+        if not idx:
+            break
+        cache = {}
+
+        def full(x):
+            t = theta.copy()
+            t[idx] = x
+            return t
+
+        def fun(x):
+            key = x.tobytes()
+            if key not in cache:
+                cache[key] = ev([rig_at(full(x))])[0]
+            return cache[key]
+
+        def jac(x):
+            return jac_full(full(x), idx, fun(x))
+
+        lb = np.array([math.log(lo[i] / prior[i]) for i in idx])
+        ub = np.array([math.log(hi[i] / prior[i]) for i in idx])
+        x0 = np.clip(theta[idx], lb + 1e-9, ub - 1e-9)
+        sol = least_squares(fun, x0, jac=jac, bounds=(lb, ub), method="trf", x_scale=1.0,
+                            max_nfev=cfg.max_nfev, xtol=1e-6, ftol=1e-8, gtol=1e-10)
+        nfev_total += int(sol.nfev)
+        theta[idx] = sol.x
+        r_best = sol.fun
+        res_jac = sol.jac
+        m, k = r_best.size, len(idx)
+        s2 = float(r_best @ r_best) / max(1, m - k)
+        cov = _cov(res_jac, s2)
+        se = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
+        say(f"fit of {', '.join(names[i] for i in idx)}: residual {_rms(r_best):.3g} sigma RMS, {sol.nfev} steps")
+        worst = int(np.argmax(se))
+        if se[worst] > cfg.max_rel_se and len(idx) > 0:
+            n = names[idx[worst]]
+            unident[n] = (f"standard error {se[worst] * 100:.0f} % of its value after the fit "
+                          f"(limit {cfg.max_rel_se * 100:.0f} %)")
+            say(f"{n}: {unident[n]}; kept at its prior, the others refitted")
+            theta[idx[worst]] = 0.0
+            continue
+        break
+    idx = [i for i, n in enumerate(names) if n not in unident]
+    corr = []
+    rel_se = {}
+    if idx and res_jac is not None:
+        m = r_best.size
+        s2 = float(r_best @ r_best) / max(1, m - len(idx))
+        cov = _cov(res_jac, s2)
+        se = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
+        # theta is log(p): the standard error of theta is the relative standard error of p
+        rel_se = {names[i]: float(se[a]) for a, i in enumerate(idx)}
+        d = np.where(se > 0, se, 1.0)
+        C = cov / np.outer(d, d)
+        for a in range(len(idx)):
+            for b in range(a + 1, len(idx)):
+                if abs(C[a, b]) > cfg.corr_report:
+                    corr.append((names[idx[a]], names[idx[b]], float(C[a, b])))
+    value = prior * np.exp(theta)
+    rig = rig_at(theta)
+    return FitResult(names=names, fitted=tuple(names[i] for i in idx), unidentified=unident,
+                     prior=dict(zip(names, map(float, prior))), value=dict(zip(names, map(float, value))),
+                     rel_se=rel_se, correlations=corr, rms_before=rms_before, rms_after=_rms(r_best), rig=rig,
+                     nfev=nfev_total, simulations=getattr(ev, "simulations", 0), wall_s=time.perf_counter() - t0)
+
+
+def rms_report(rig: RigParams, records: list[FitRecord], opts: ReplayOptions, sigma=None, offsets_rig=None) -> list[dict]:
+    """Per record: RMS of the rod (m) and pressure (Pa) errors and of the weighted residual (sigmas)."""
+    from pncli.fitrig.simulate import simulate_record
+    sigma = sensor_sigma(rig) if sigma is None else sigma
+    out = []
+    for rec in records:
+        off = rest_offsets(rec, offsets_rig or rig)
+        p = simulate_record(rig, rec, opts, off)
+        er = (p.rod_m - rec.rod_m)[p.used]
+        ep = (p.pressure_Pa - rec.pressure_Pa)[p.used]
+        w = np.concatenate([(er / sigma[0]).ravel(), (ep / sigma[1]).ravel()]) if opts.pressures else (er / sigma[0]).ravel()
+        w[~np.isfinite(w)] = 1e3
+        out.append({"record": str(rec.path), "label": rec.label, "rod_rms_m": _rms(er[np.isfinite(er)]),
+                    "pressure_rms_Pa": _rms(ep[np.isfinite(ep)]), "residual_rms_sigma": _rms(w),
+                    "diverged": bool(p.diverged)})
+    return out
