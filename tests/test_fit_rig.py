@@ -71,21 +71,22 @@ def test_round_trip_recovers_mass_and_conductance(truth_and_record, capsys):
 
 
 def test_a_parameter_the_record_cannot_see_is_named_and_kept(tmp_path, capsys):
-    """The platform never leaves its end stops (duty 0.1): its viscous damping has no effect."""
+    """The platform never leaves its end stops (duty 0.3, 27 kPa): its viscous damping has no effect."""
     rec_dir = tmp_path / "low"
     s = run_experiment(get_experiment("open-loop"),
-                       RunOptions("open-loop", overrides={"times_s": [0.0, 0.3], "duties": [0.0, 0.1],
+                       RunOptions("open-loop", overrides={"times_s": [0.0, 0.3], "duties": [0.0, 0.3],
                                                           "duration_s": 1.5}, out=rec_dir, progress=False))
     assert s["status"] == "completed" and s["metrics"]["rod_max_m"] < 1e-4
     out = tmp_path / "fit.toml"
-    code, stdout, err = run_cli(["fit-rig", str(rec_dir), "--params", "viscous,conductance", "--rig", "light",
+    start = _rig_file(tmp_path, "start", with_values(load_rig("paper"), ["conductance"], [3.0e-10]))
+    code, stdout, err = run_cli(["fit-rig", str(rec_dir), "--params", "viscous,conductance", "--rig", str(start),
                                  "--workers", "0", "--out", str(out), "--json"], capsys)
     s = json.loads(stdout)
-    assert "viscous" in s["unidentified"] and "conductance" in s["fitted"]
-    assert s["value"]["viscous"] == s["prior"]["viscous"] == 8.0
+    assert "viscous" in s["unidentified"] and s["fitted"] == ["conductance"], s["unidentified"]
+    assert s["value"]["viscous"] == s["prior"]["viscous"] == 23.0
     assert s["value"]["conductance"] == pytest.approx(4.0e-10, rel=0.05)   # the record's own rig (paper)
     line = next(ln for ln in out.read_text().splitlines() if ln.startswith("viscous_N_s_per_m"))
-    assert "value = 8.0" in line and "viscous not identifiable" in line
+    assert "value = 23.0" in line and "viscous not identifiable" in line
 
 
 def test_serial_record_from_the_emulator(tmp_path, capsys):

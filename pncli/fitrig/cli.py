@@ -73,7 +73,19 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
         from pncli.fitrig.target import fit_paper_target
         names = parse_names(params) if params else ("mass", "viscous", "coulomb")
         check_output_file(out, "--out")
-        res = fit_paper_target(rig0, names, log=_log(as_json))
+        if scheduler is not None:
+            check_scheduler_url(scheduler)
+        client = cluster = None
+        if workers != 0 or scheduler:
+            from pncli.sweep.run import _connect
+            client, cluster = _connect(scheduler, workers)
+        try:
+            res = fit_paper_target(rig0, names, client=client, log=_log(as_json), max_nfev=max_nfev)
+        finally:
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
         from pncli.fitrig.output import write_rig_toml
         write_rig_toml(out, choice.rig, res["fit"].rig, res["fit"], ["the paper's Eq. 17 (K_i 460 N/m, T_2 0.047 s)"])
         res["rig_file"] = str(out)
@@ -141,14 +153,15 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
 
 def _print_fit(s: dict) -> None:
     from pncli.fitrig.params import PARAMETERS
-    click.echo(f"{'parameter':22s} {'prior':>11s} {'fitted':>11s} {'s.e.':>7s}  unit")
+    click.echo(f"{'parameter':22s} {'prior':>11s} {'fitted':>11s} {'s.e.':>7s} {'resol.':>7s}  unit")
     for n in s["parameters"]:
         u = PARAMETERS[n].unit
         if n in s["unidentified"]:
-            click.echo(f"{n:22s} {s['prior'][n]:11.4g} {'(prior)':>11s} {'-':>7s}  {u}   not identifiable: "
+            click.echo(f"{n:22s} {s['prior'][n]:11.4g} {'(prior)':>11s} {'-':>7s} {'-':>7s}  {u}   not identifiable: "
                        f"{s['unidentified'][n]}")
         else:
-            click.echo(f"{n:22s} {s['prior'][n]:11.4g} {s['value'][n]:11.4g} {s['rel_se'][n] * 100:6.2g}%  {u}")
+            click.echo(f"{n:22s} {s['prior'][n]:11.4g} {s['value'][n]:11.4g} {s['rel_se'][n] * 100:6.2g}% "
+                       f"{s['resolution'][n] * 100:6.2g}%  {u}")
     for c in s["correlations"]:
         click.echo(f"correlated: {c['a']} and {c['b']} (r = {c['r']:+.2f})")
     click.echo(f"{'record':28s} {'':9s} {'start rig':>26s} {'fitted rig':>26s}")

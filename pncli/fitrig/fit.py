@@ -12,9 +12,16 @@ Identifiability (docs/fit-rig.md):
 1. at the start rig, the parameters whose columns make the Jacobian near singular
    (smallest singular value below ``rcond`` times the largest, the parameter with the
    largest share of that singular vector first) are named and left at their prior;
-2. after the fit, a parameter whose standard error exceeds ``max_rel_se`` of its value
-   (``cov = s^2 (J^T J)^-1``, ``s^2`` the residual mean square) is also put back to its
-   prior and the others refitted.  Pairs with ``|correlation| > 0.9`` are reported.
+2. after the fit, ``cov = s^2 (J^T J)^-1`` (``s^2`` the residual mean square) gives
+   each parameter's relative standard error ``se``, and its *resolution*: the relative
+   change of it, the others refitted, whose effect on the readings is as large as the
+   misfit left beyond the sensor noise (``sqrt(|r|^2 - m)``, ``r`` in sigmas, ``m``
+   readings; zero when the fit is down to the noise the start rig declares).  A
+   parameter with ``se > max_rel_se`` (10 %) or a resolution above ``max_resolution``
+   (5 %) is put back to its prior, named, and the others refitted: its effect is
+   smaller than what the model already gets wrong (a sensor offset, the replay), so its
+   value would be that error's, not the rig's.  Pairs with ``|correlation| > 0.9`` are
+   reported.
 
 The standard errors assume white residuals; model error and the replay's window
 starts make them correlated, so they are lower bounds (docs/fit-rig.md).
@@ -36,7 +43,7 @@ from pncli.fitrig.records import FitRecord
 from pncli.fitrig.simulate import ReplayOptions, rest_offsets, residual, sensor_sigma
 from pncli.plant.params import RigParams
 
-__all__ = ["FitConfig", "FitResult", "Evaluator", "fit_rig", "fit_core", "check_priors", "record_residual", "rms_report"]
+__all__ = ["FitConfig", "FitResult", "Evaluator", "fit_rig", "fit_core", "check_priors", "identifiability", "record_residual", "rms_report"]
 
 
 def record_residual(rig: RigParams, rec: FitRecord, opts: ReplayOptions, sigma, offsets) -> np.ndarray:
@@ -83,6 +90,7 @@ class FitConfig:
     rel_step: float = 0.03        # forward-difference step in theta (3 %)
     rcond: float = 1e-3
     max_rel_se: float = 0.10
+    max_resolution: float = 0.05
     corr_report: float = 0.9
     max_nfev: int = 60
 
@@ -95,6 +103,7 @@ class FitResult:
     prior: dict[str, float]
     value: dict[str, float]
     rel_se: dict[str, float]              # standard error / value, fitted parameters
+    resolution: dict[str, float]          # relative change whose effect equals the whole misfit
     correlations: list[tuple[str, str, float]]
     rms_before: float                     # residual RMS in sigmas, fit records
     rms_after: float
@@ -107,6 +116,7 @@ class FitResult:
     def to_dict(self) -> dict:
         return {"parameters": list(self.names), "fitted": list(self.fitted), "unidentified": self.unidentified,
                 "prior": self.prior, "value": self.value, "rel_se": self.rel_se,
+                "resolution": self.resolution,
                 "correlations": [{"a": a, "b": b, "r": r} for a, b, r in self.correlations],
                 "rms_before_sigma": self.rms_before, "rms_after_sigma": self.rms_after, "nfev": self.nfev,
                 "simulations": self.simulations, "wall_s": self.wall_s}
@@ -122,6 +132,13 @@ def _cov(J, s2):
         return s2 * np.linalg.inv(JtJ)
     except np.linalg.LinAlgError:
         return np.full_like(JtJ, np.inf)
+
+
+def _resolution(se, r, s2):
+    """Relative change of each parameter (others refitted) whose effect on the readings equals the
+    misfit beyond the sensor noise, ``sqrt(max(|r|^2 - m, 0))`` (r in sigmas)."""
+    excess = math.sqrt(max(float(r @ r) - r.size, 0.0))
+    return se / math.sqrt(s2) * excess if s2 > 0 else np.zeros_like(se)
 
 
 def _weak_by_svd(J, names, rcond) -> dict[str, str]:
@@ -160,6 +177,31 @@ def check_priors(rig0: RigParams, names) -> None:
         if not get_value(rig0, n) > 0:
             raise PncliError(f"--params {n}: the start rig's value is {get_value(rig0, n):g}; the fit scales "
                              "from a positive prior (give a start rig with a positive value)")
+
+
+def identifiability(records: list[FitRecord], rig0: RigParams, cfg: FitConfig, client=None) -> dict:
+    """What the records can tell at the start rig, before any fit.
+
+    Returns, per parameter, the relative standard error the records would give with
+    white sensor noise only (``sqrt(diag (J^T J)^-1)``, a lower bound) and the
+    parameters the SVD test of the module docstring names as not identifiable.
+    """
+    check_priors(rig0, cfg.names)
+    sigma = sensor_sigma(rig0)
+    ev = Evaluator(records, cfg.opts, sigma, [rest_offsets(r, rig0) for r in records], client)
+    names = list(cfg.names)
+    prior = np.array([get_value(rig0, n) for n in names])
+    r0 = ev([rig0])[0]
+    h = cfg.rel_step
+    cols = ev([with_values(rig0, names, prior * np.exp(h * np.eye(len(names))[i])) for i in range(len(names))])
+    J = np.column_stack([(c - r0) / h for c in cols])
+    weak = _weak_by_svd(J, names, cfg.rcond)
+    idx = [i for i, n in enumerate(names) if n not in weak]
+    se = {}
+    if idx:
+        cov = _cov(J[:, idx], 1.0)
+        se = {names[i]: float(np.sqrt(max(cov[a, a], 0.0))) for a, i in enumerate(idx)}
+    return {"rel_se_noise_only": se, "unidentified": weak, "readings": int(r0.size)}
 
 
 def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
@@ -229,11 +271,16 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
         cov = _cov(res_jac, s2)
         se = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
         say(f"fit of {', '.join(names[i] for i in idx)}: residual {_rms(r_best):.3g} sigma RMS, {sol.nfev} steps")
-        worst = int(np.argmax(se))
-        if se[worst] > cfg.max_rel_se and len(idx) > 0:
+        res_ = _resolution(se, r_best, s2)
+        worst = int(np.argmax(se / cfg.max_rel_se + res_ / cfg.max_resolution))
+        if se[worst] > cfg.max_rel_se or res_[worst] > cfg.max_resolution:
             n = names[idx[worst]]
-            unident[n] = (f"standard error {se[worst] * 100:.0f} % of its value after the fit "
-                          f"(limit {cfg.max_rel_se * 100:.0f} %)")
+            if se[worst] > cfg.max_rel_se:
+                unident[n] = (f"standard error {se[worst] * 100:.0f} % of its value after the fit "
+                              f"(limit {cfg.max_rel_se * 100:.0f} %)")
+            else:
+                unident[n] = (f"a {res_[worst] * 100:.0f} % change of it, the others refitted, changes the readings "
+                              f"no more than the misfit left after the fit (limit {cfg.max_resolution * 100:.0f} %)")
             say(f"{n}: {unident[n]}; kept at its prior, the others refitted")
             theta[idx[worst]] = 0.0
             continue
@@ -241,6 +288,7 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
     idx = [i for i, n in enumerate(names) if n not in unident]
     corr = []
     rel_se = {}
+    resolution = {}
     if idx and res_jac is not None:
         m = r_best.size
         s2 = float(r_best @ r_best) / max(1, m - len(idx))
@@ -248,6 +296,7 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
         se = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
         # theta is log(p): the standard error of theta is the relative standard error of p
         rel_se = {names[i]: float(se[a]) for a, i in enumerate(idx)}
+        resolution = {names[i]: float(v) for i, v in zip(idx, _resolution(se, r_best, s2))}
         d = np.where(se > 0, se, 1.0)
         C = cov / np.outer(d, d)
         for a in range(len(idx)):
@@ -258,7 +307,7 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
     rig = rig_at(theta)
     return FitResult(names=names, fitted=tuple(names[i] for i in idx), unidentified=unident,
                      prior=dict(zip(names, map(float, prior))), value=dict(zip(names, map(float, value))),
-                     rel_se=rel_se, correlations=corr, rms_before=rms_before, rms_after=_rms(r_best), rig=rig,
+                     rel_se=rel_se, resolution=resolution, correlations=corr, rms_before=rms_before, rms_after=_rms(r_best), rig=rig,
                      nfev=nfev_total, simulations=getattr(ev, "simulations", 0), wall_s=time.perf_counter() - t0)
 
 

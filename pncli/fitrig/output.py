@@ -44,9 +44,11 @@ def rig_toml_text(start_text: str, fitted: RigParams, res: FitResult, records: l
                                         f"({res.unidentified[n]}), kept", False)
             continue
         se = res.rel_se.get(n, math.nan)
+        rs = res.resolution.get(n, math.nan)
         corr = [f"{b if a == n else a} (r = {r:+.2f})" for a, b, r in res.correlations if n in (a, b)]
         text = (f"fitted by pncli fit-rig from {src}: {n} = {res.value[n]:.5g} {p.unit} "
-                f"+- {se * 100:.2g} % (1 standard error from the Jacobian), prior {res.prior[n]:.5g}")
+                f"+- {se * 100:.2g} % (1 standard error from the Jacobian; resolution {rs * 100:.2g} %), "
+                f"prior {res.prior[n]:.5g}")
         if corr:
             text += "; correlated with " + ", ".join(corr)
         for key in p.keys:
