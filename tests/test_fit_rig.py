@@ -147,3 +147,10 @@ def test_a_record_with_no_commands_is_refused(tmp_path, capsys):
 def test_parse_names():
     assert parse_names("mass, viscous") == ("mass", "viscous")
     assert "mass" in parse_names(None)
+
+
+def test_rig_to_toml_round_trips(tmp_path):
+    """--target paper runs identify on candidate rigs written by rig_to_toml: nothing may be lost."""
+    paper = load_rig("paper")
+    p = _rig_file(tmp_path, "paper", paper)
+    assert load_rig(p).to_dict() == paper.to_dict()

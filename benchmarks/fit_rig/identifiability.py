@@ -3,7 +3,7 @@
     python benchmarks/fit_rig/identifiability.py [--out DIR] [--json]
 
 For the records of benchmarks/fit_rig/run.py (made there first; ``--out`` the same folder):
-open loop A alone, the step response (first 3 s) alone, and all three fit records together.
+open loop A alone, the step response (first 3 s) alone, and the four fit records together.
 For each: the relative standard error of each parameter with sensor noise only (a lower
 bound: ``sqrt(diag (J^T J)^-1)`` with the residual in sigmas) and the parameters the
 near-singular-Jacobian test names as not identifiable.
@@ -29,8 +29,8 @@ def main():
     from pncli.plant.params import load_rig
     rig = load_rig("paper")
     out = Path(a.out)
-    recs = {k: load_fit_record(out / k / "record.mcap", rig) for k in ("ol-a", "ol-b", "sr-1")}
-    sets = {"open loop A": ["ol-a"], "step response (3 s)": ["sr-1"], "ol-a + ol-b + sr-1": ["ol-a", "ol-b", "sr-1"]}
+    recs = {k: load_fit_record(out / k / "record.mcap", rig) for k in ("ol-a", "ol-b", "ol-c", "sr-1")}
+    sets = {"open loop A": ["ol-a"], "step response (3 s)": ["sr-1"], "the four fit records": ["ol-a", "ol-b", "ol-c", "sr-1"]}
     res = {k: identifiability([recs[n] for n in v], rig, FitConfig(names=NAMES)) for k, v in sets.items()}
     if a.json:
         print(json.dumps(res, indent=2))

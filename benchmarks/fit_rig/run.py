@@ -2,11 +2,11 @@
 
     python benchmarks/fit_rig/run.py [--out DIR] [--workers 1,2] [--params NAME,...] [--json]
 
-Makes (once, kept in ``--out``) four records on ``truth-rig.toml`` (the paper preset with the
+Makes (once, kept in ``--out``) five records on ``truth-rig.toml`` (the paper preset with the
 mass +30 %, Coulomb friction +50 %, viscous damping -25 %, both valve conductances -30 % and
-the dead volume +36 %; sensor noise as configured, seeds 1 and 2): open loop A and B
-(``ol-a.toml``, ``ol-b.toml``, 30 s each), step response seed 1 (33 s) for the fit, and step
-response seed 2 held out.  Then ``pncli fit-rig`` from the default (paper) preset on a local
+the dead volume +36 %; sensor noise as configured): four to fit, open loop A, B and C
+(``ol-*.toml``, 30 s each) and the step response on seed 1 (33 s; its first 3 s are
+replayed, docs/fit-rig.md), and the step response on seed 2, held out.  Then ``pncli fit-rig`` from the default (paper) preset on a local
 Dask cluster of each worker count: the wall time, each parameter against the truth, what was
 not identified, and the held-out residual of the start and fitted rigs.
 Not a timed test; docs/fit-rig.md quotes a run.
@@ -34,6 +34,7 @@ def make_records(out: Path) -> dict:
     truth = HERE / "truth-rig.toml"
     recs = {"ol-a": ["run", "open-loop", "--config", HERE / "ol-a.toml", "--seed", 1],
             "ol-b": ["run", "open-loop", "--config", HERE / "ol-b.toml", "--seed", 1],
+            "ol-c": ["run", "open-loop", "--config", HERE / "ol-c.toml", "--seed", 2],
             "sr-1": ["run", "step-response", "--seed", 1],
             "sr-2": ["run", "step-response", "--seed", 2]}
     paths = {}
@@ -63,7 +64,7 @@ def main():
     result = {"cores": os.cpu_count(), "load_average_before": os.getloadavg(), "records": {k: str(v) for k, v in recs.items()}, "runs": []}
     for w in [int(x) for x in a.workers.split(",")]:
         t0 = time.perf_counter()
-        p = pncli("fit-rig", recs["ol-a"], recs["ol-b"], recs["sr-1"], "--validate", recs["sr-2"],
+        p = pncli("fit-rig", recs["ol-a"], recs["ol-b"], recs["ol-c"], recs["sr-1"], "--validate", recs["sr-2"],
                   "--params", a.params, "--workers", w, "--out", out / f"fitted-w{w}.toml", "--json")
         wall = time.perf_counter() - t0
         if p.returncode not in (0, 1):

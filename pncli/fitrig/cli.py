@@ -71,7 +71,7 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
         if logs or held_out:
             raise PncliError("--target paper fits the paper's numbers; give no LOG and no --validate")
         from pncli.fitrig.target import fit_paper_target
-        names = parse_names(params) if params else ("mass", "viscous", "coulomb")
+        names = parse_names(params) if params else ("mass", "viscous")
         check_output_file(out, "--out")
         if scheduler is not None:
             check_scheduler_url(scheduler)
@@ -183,11 +183,14 @@ def _print_target(res: dict, as_json: bool) -> None:
         click.echo(json.dumps(d, indent=2, default=float))
         return
     f = res["fit"]
-    click.echo(f"{'parameter':12s} {'start':>9s} {'fitted':>9s} {'paper preset':>13s}")
+    click.echo(f"{'parameter':12s} {'start':>9s} {'fitted':>9s} {'s.e.':>6s} {'paper preset':>13s} {'fitted/preset':>14s}")
     for n in f.names:
-        v = f.value[n] if n not in f.unidentified else float("nan")
-        click.echo(f"{n:12s} {f.prior[n]:9.4g} {v:9.4g} {res['preset'][n]:13.4g}"
-                   + (f"   not identifiable: {f.unidentified[n]}" if n in f.unidentified else ""))
+        if n in f.unidentified:
+            click.echo(f"{n:12s} {f.prior[n]:9.4g} {'(start)':>9s}   not identifiable: {f.unidentified[n]}")
+            continue
+        click.echo(f"{n:12s} {f.prior[n]:9.4g} {f.value[n]:9.4g} {f.rel_se[n] * 100:5.2g}% {res['preset'][n]:13.4g} "
+                   f"{(f.value[n] / res['preset'][n] - 1) * 100:+13.1f}%")
     for k, (val, paper) in res["targets"].items():
-        click.echo(f"{k:12s} fitted rig {val:9.4g}   paper {paper:9.4g}")
+        click.echo(f"{k:12s} fitted rig {val:9.4g}   paper {paper:9.4g}   paper preset {res['preset_identify'][k]:9.4g}")
+    click.echo(f"{f.simulations} simulated identify runs, {f.nfev} least-squares steps, {f.wall_s:.0f} s")
     click.echo(f"rig: {res['rig_file']}")

@@ -93,6 +93,7 @@ class FitConfig:
     max_resolution: float = 0.05
     corr_report: float = 0.9
     max_nfev: int = 60
+    unit_variance: bool = False   # the residuals are in known standard deviations: s^2 = 1 (--target)
 
 
 @dataclass
@@ -267,7 +268,7 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
         r_best = sol.fun
         res_jac = sol.jac
         m, k = r_best.size, len(idx)
-        s2 = float(r_best @ r_best) / max(1, m - k)
+        s2 = 1.0 if cfg.unit_variance else float(r_best @ r_best) / max(1, m - k)
         cov = _cov(res_jac, s2)
         se = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
         say(f"fit of {', '.join(names[i] for i in idx)}: residual {_rms(r_best):.3g} sigma RMS, {sol.nfev} steps")
@@ -291,7 +292,7 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
     resolution = {}
     if idx and res_jac is not None:
         m = r_best.size
-        s2 = float(r_best @ r_best) / max(1, m - len(idx))
+        s2 = 1.0 if cfg.unit_variance else float(r_best @ r_best) / max(1, m - len(idx))
         cov = _cov(res_jac, s2)
         se = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
         # theta is log(p): the standard error of theta is the relative standard error of p

@@ -6,7 +6,9 @@ Here the same least squares (:func:`pncli.fitrig.fit.fit_core`) moves the start 
 parameters until a *simulated* ``pncli identify`` (the whole experiment: multisine link
 force, the Fig. 3 servo of the paper preset's controller file, the Eq. 17 fit) returns
 the paper's ``K_i`` and ``T_2``.  The residuals are ``log(K_i / 460)`` and
-``log(T_2 / 0.047)`` over a 1 % tolerance.  Two numbers identify two parameters: mass
+``log(T_2 / 0.047)`` over a 1 % tolerance (the paper's two significant figures), taken
+as their standard deviation, so the standard errors say how well 1 %-uncertain numbers
+pin the parameters.  Two numbers identify two parameters: mass
 and viscous damping; a third (Coulomb friction) is named as not identifiable by the
 same SVD test as for records (the paper bounds it only through Fig. 8's tracking).
 """
@@ -77,10 +79,12 @@ class _TargetEvaluator:
 def fit_paper_target(rig0: RigParams, names, client=None, log=None, max_nfev: int = 20) -> dict:
     """Fit ``names`` so that a simulated identify gives the paper's Eq. 17 numbers."""
     check_priors(rig0, names)
-    cfg = FitConfig(names=tuple(names), rel_step=0.03, max_nfev=max_nfev, max_rel_se=0.25)
+    cfg = FitConfig(names=tuple(names), rel_step=0.03, max_nfev=max_nfev, unit_variance=True)
     res = fit_core(_TargetEvaluator(client), rig0, cfg, log)
     m = identify_metrics(res.rig)
     preset = load_rig("paper")
+    mp = identify_metrics(preset)
     return {"fit": res, "targets": {k: (float(m[k]), v) for k, v in PAPER_TARGETS.items()},
+            "preset_identify": {k: float(mp[k]) for k in PAPER_TARGETS},
             "preset": {n: get_value(preset, n) for n in names},
             "units": {n: PARAMETERS[n].unit for n in names}}
