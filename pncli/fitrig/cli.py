@@ -141,7 +141,7 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
                      "start_rms_sigma": b["residual_rms_sigma"], "fitted_rms_sigma": a["residual_rms_sigma"],
                      "start_rod_rms_m": b["rod_rms_m"], "fitted_rod_rms_m": a["rod_rms_m"],
                      "start_pressure_rms_Pa": b["pressure_rms_Pa"], "fitted_pressure_rms_Pa": a["pressure_rms_Pa"]})
-    ok = all(r["fitted_rms_sigma"] <= r["start_rms_sigma"] * 1.0001 for r in rows)
+    ok = res.converged and all(r["fitted_rms_sigma"] <= r["start_rms_sigma"] * 1.0001 for r in rows)
     summary = {"rig_file": str(outp), "start_rig": str(choice.rig), "figures": figs, "records": rows,
                "passed": ok, **res.to_dict()}
     if as_json:

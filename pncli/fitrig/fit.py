@@ -93,6 +93,7 @@ class FitConfig:
     max_resolution: float = 0.05
     corr_report: float = 0.9
     max_nfev: int = 60
+    warm_s: float = 8.0           # warm-up stage: open-loop records cut to their first warm_s (0: none)
     unit_variance: bool = False   # the residuals are in known standard deviations: s^2 = 1 (--target)
 
 
@@ -109,6 +110,7 @@ class FitResult:
     rms_before: float                     # residual RMS in sigmas, fit records
     rms_after: float
     rig: RigParams
+    converged: bool = True
     nfev: int = 0
     simulations: int = 0
     wall_s: float = 0.0
@@ -120,6 +122,7 @@ class FitResult:
                 "resolution": self.resolution,
                 "correlations": [{"a": a, "b": b, "r": r} for a, b, r in self.correlations],
                 "rms_before_sigma": self.rms_before, "rms_after_sigma": self.rms_after, "nfev": self.nfev,
+                "converged": self.converged,
                 "simulations": self.simulations, "wall_s": self.wall_s}
 
 
@@ -170,7 +173,14 @@ def fit_rig(records: list[FitRecord], rig0: RigParams, cfg: FitConfig, client=No
     check_priors(rig0, cfg.names)
     sigma = sensor_sigma(rig0)
     offsets = [rest_offsets(r, rig0) for r in records]
-    return fit_core(Evaluator(records, cfg.opts, sigma, offsets, client), rig0, cfg, log)
+    ev = Evaluator(records, cfg.opts, sigma, offsets, client)
+    warm = None
+    if cfg.warm_s > 0 and any(r.experiment == "open-loop" and r.duration_s > 1.5 * cfg.warm_s for r in records):
+        import dataclasses
+        warm = Evaluator(records, dataclasses.replace(cfg.opts, open_loop_horizon_s=cfg.warm_s), sigma, offsets,
+                         client)
+        warm._recs = ev._recs   # scattered once
+    return fit_core(ev, rig0, cfg, log, warm_ev=warm)
 
 
 def check_priors(rig0: RigParams, names) -> None:
@@ -205,8 +215,13 @@ def identifiability(records: list[FitRecord], rig0: RigParams, cfg: FitConfig, c
     return {"rel_se_noise_only": se, "unidentified": weak, "readings": int(r0.size)}
 
 
-def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
-    """The least squares itself: ``ev(list of rigs) -> list of residual vectors``."""
+def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None, warm_ev=None) -> FitResult:
+    """The least squares itself: ``ev(list of rigs) -> list of residual vectors``.
+
+    ``warm_ev``: an evaluator of the same records cut shorter; a first fit on it gives the
+    start of the real one (a long open-loop replay from a far start has local minima: the
+    simulated platform reaches the end stops at other times than the recorded one).
+    """
     t0 = time.perf_counter()
     names = tuple(cfg.names)
     prior = np.array([get_value(rig0, n) for n in names])
@@ -238,6 +253,41 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
     nfev_total = 0
     res_jac = None
     r_best = r_prior
+    if warm_ev is not None:
+        idx = [i for i, n in enumerate(names) if n not in unident]
+        wcache = {}
+
+        def wfun(x):
+            t = theta.copy()
+            t[idx] = x
+            key = x.tobytes()
+            if key not in wcache:
+                wcache[key] = warm_ev([rig_at(t)])[0]
+            return wcache[key]
+
+        def wjac(x):
+            t = theta.copy()
+            t[idx] = x
+            h = cfg.rel_step
+            cols, steps = [], []
+            rigs = []
+            for i in idx:
+                tt = t.copy()
+                tt[i] = tt[i] + h if tt[i] + h <= math.log(hi[i] / prior[i]) else tt[i] - h
+                rigs.append(rig_at(tt))
+                steps.append(tt[i] - t[i])
+            r0 = wfun(x)
+            return np.column_stack([(c - r0) / d for c, d in zip(warm_ev(rigs), steps)])
+
+        lb = np.array([math.log(lo[i] / prior[i]) for i in idx])
+        ub = np.array([math.log(hi[i] / prior[i]) for i in idx])
+        wsol = least_squares(wfun, np.clip(theta[idx], lb + 1e-9, ub - 1e-9), jac=wjac, bounds=(lb, ub),
+                             method="trf", max_nfev=cfg.max_nfev, xtol=1e-4, ftol=1e-6)
+        theta[idx] = wsol.x
+        nfev_total += int(wsol.nfev)
+        say(f"warm-up on the first {cfg.warm_s:g} s of the open-loop records: residual {_rms(wsol.fun):.3g} sigma "
+            f"RMS, {wsol.nfev} steps")
+    converged = True
     for _round in range(len(names) + 1):
         idx = [i for i, n in enumerate(names) if n not in unident]
         if not idx:
@@ -273,6 +323,12 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
         se = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
         say(f"fit of {', '.join(names[i] for i in idx)}: residual {_rms(r_best):.3g} sigma RMS, {sol.nfev} steps")
         res_ = _resolution(se, r_best, s2)
+        failing = int(np.sum((se > cfg.max_rel_se) | (res_ > cfg.max_resolution)))
+        if failing > max(1, len(idx) // 2):
+            say(f"{failing} of {len(idx)} parameters are not resolved by a misfit of {_rms(r_best):.3g} sigma RMS: "
+                "the fit did not converge (a local minimum?); nothing is dropped, the values are reported as found")
+            converged = False
+            break
         worst = int(np.argmax(se / cfg.max_rel_se + res_ / cfg.max_resolution))
         if se[worst] > cfg.max_rel_se or res_[worst] > cfg.max_resolution:
             n = names[idx[worst]]
@@ -309,7 +365,7 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None) -> FitResult:
     return FitResult(names=names, fitted=tuple(names[i] for i in idx), unidentified=unident,
                      prior=dict(zip(names, map(float, prior))), value=dict(zip(names, map(float, value))),
                      rel_se=rel_se, resolution=resolution, correlations=corr, rms_before=rms_before, rms_after=_rms(r_best), rig=rig,
-                     nfev=nfev_total, simulations=getattr(ev, "simulations", 0), wall_s=time.perf_counter() - t0)
+                     converged=converged, nfev=nfev_total, simulations=getattr(ev, "simulations", 0), wall_s=time.perf_counter() - t0)
 
 
 def rms_report(rig: RigParams, records: list[FitRecord], opts: ReplayOptions, sigma=None, offsets_rig=None) -> list[dict]:

@@ -39,11 +39,16 @@ class ReplayOptions:
 
     horizon_s: float = 3.0
     pressures: bool = True
+    open_loop_horizon_s: float = 0.0   # 0: an open-loop record whole (the warm-up stage of the fit cuts it)
 
 
 def horizon(rec: FitRecord, opts: ReplayOptions) -> int:
     """Number of samples of ``rec`` that are simulated and compared."""
-    if rec.experiment == "open-loop" or opts.horizon_s <= 0:
+    if rec.experiment == "open-loop":
+        if opts.open_loop_horizon_s <= 0:
+            return rec.n
+        return min(rec.n, max(10, int(round(opts.open_loop_horizon_s / rec.period_s))))
+    if opts.horizon_s <= 0:
         return rec.n
     return min(rec.n, max(10, int(round(opts.horizon_s / rec.period_s))))
 
