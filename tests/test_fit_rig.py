@@ -154,3 +154,18 @@ def test_rig_to_toml_round_trips(tmp_path):
     paper = load_rig("paper")
     p = _rig_file(tmp_path, "paper", paper)
     assert load_rig(p).to_dict() == paper.to_dict()
+
+
+def test_near_singular_jacobian_names_the_confounded_parameter():
+    import numpy as np
+    from pncli.fitrig.fit import _weak_by_svd
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(200, 3))
+    assert _weak_by_svd(J, ["a", "b", "c"], 1e-3) == {}
+    J[:, 2] = 2.0 * J[:, 0] + 1e-6 * rng.normal(size=200)     # c only ever moves with a
+    weak = _weak_by_svd(J, ["a", "b", "c"], 1e-3)
+    assert len(weak) == 1 and set(weak) <= {"a", "c"} and "confounded with" in next(iter(weak.values()))
+    J[:, 1] = 0.0                                              # b has no effect at all
+    assert "zero Jacobian column" in _weak_by_svd(J, ["a", "b", "c"], 1e-3)["b"]
+    # two numbers cannot fix three parameters (--target paper with a third)
+    assert len(_weak_by_svd(rng.normal(size=(2, 3)), ["m", "v", "c"], 1e-3)) == 1

@@ -157,7 +157,8 @@ def _weak_by_svd(J, names, rcond) -> dict[str, str]:
             out[names[active[k]]] = "the records do not respond to it (zero Jacobian column)"
             active.pop(k)
             continue
-        _, s, Vt = np.linalg.svd(Js / norms, full_matrices=False)
+        _, s, Vt = np.linalg.svd(Js / norms, full_matrices=True)
+        s = np.concatenate([s, np.zeros(Vt.shape[0] - s.size)])   # fewer readings than parameters
         if s[-1] >= rcond * s[0] or len(active) == 1:
             break
         k = int(np.argmax(np.abs(Vt[-1])))
