@@ -23,6 +23,9 @@ Identifiability (docs/fit-rig.md):
    value would be that error's, not the rig's.  Pairs with ``|correlation| > 0.9`` are
    reported.
 
+:func:`fit_rig` first fits the records cut to their first ``warm_s`` seconds (open-loop
+records; a long replay from a far start has local minima), then the whole records.
+
 The standard errors assume white residuals; model error and the replay's window
 starts make them correlated, so they are lower bounds (docs/fit-rig.md).
 """
