@@ -33,7 +33,6 @@ starts make them correlated, so they are lower bounds (docs/fit-rig.md).
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, field
 
@@ -41,7 +40,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from pncli.errors import PncliError
-from pncli.fitrig.params import PARAMETERS, bounds, get_value, with_values
+from pncli.fitrig.params import bounds, get_value, with_values
 from pncli.fitrig.records import FitRecord
 from pncli.fitrig.simulate import ReplayOptions, rest_offsets, residual, sensor_sigma
 from pncli.plant.params import RigParams
@@ -273,7 +272,7 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None, warm_ev=None) -> Fit
             t = theta.copy()
             t[idx] = x
             h = cfg.rel_step
-            cols, steps = [], []
+            steps = []
             rigs = []
             for i in idx:
                 tt = t.copy()
