@@ -107,6 +107,10 @@ def load_fit_record(path, rig: RigParams) -> FitRecord:
     D = r.array("/command", "duties")
     by_seq = {int(s): i for i, s in enumerate(cmd["seq"].to_numpy())}
     applied = sen["applied_seq"].to_numpy().astype(int)
+    # a serial run arms with zero-duty commands the session does not record (docs/protocol.md
+    # section 8): a sample that names one of them applied zero duties
+    first_cmd = min(by_seq)
+    applied = np.where((applied >= 0) & (applied < first_cmd), -1, applied)
     missing = [a for a in applied if a >= 0 and a not in by_seq]
     if missing:
         raise PncliError(f"{p}: samples name {len(missing)} applied commands the record does not hold "
