@@ -66,6 +66,8 @@ def _nothing(*args, **fields):
 class NullRecorder:
     """Takes the recorder's calls and does nothing (the loop without recording)."""
 
+    write_failure = None   # never fails: the session checks it every tick
+
     def tick_writer(self, messages):
         return _nothing
 
@@ -87,6 +89,10 @@ class TimedRecorder:
 
     def __init__(self, inner):
         self.inner, self.seconds = inner, 0.0
+
+    @property
+    def write_failure(self):
+        return self.inner.write_failure
 
     def tick_writer(self, messages):
         write = self.inner.tick_writer(messages)
