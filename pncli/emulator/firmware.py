@@ -30,7 +30,7 @@ from pncli.backends.serial.messages import (
     DUTY_FULL_SCALE, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Sample, Status, StatusCode,
 )
 from pncli.emulator.device import WATCHDOG_TICKS, DeviceCalibration
-from pncli.emulator.faults import FRAME_FAULTS, FaultInjector, FaultPlan
+from pncli.emulator.faults import FaultInjector, FaultPlan
 from pncli.emulator.firmware_build import build_host_library
 from pncli.emulator.runner import Emulator
 from pncli.emulator.transport import Transport, TransportClosed
@@ -347,26 +347,9 @@ class FirmwareEmulator(Emulator):
         self.tick_index += 1
         g = self.tick_index
         dev: FirmwareDevice = self.device
-        forced = None
-        for ev in self.injector.events_at(g):
-            if ev.kind == "stall":
-                self._stall_until = g + ev.ticks
-                self.injector.record(g, "stall", None, f"{ev.ticks} ticks")
-            elif ev.kind == "drop_commands":
-                self._mute_until = g + ev.ticks
-                self.injector.record(g, "drop_commands", None, f"{ev.ticks} ticks")
-            elif ev.kind == "reboot":
-                self.injector.record(g, "reboot", None, f"boot tick {dev.k} -> 0")
-                dev.reboot()
-                self._sent_at.clear()
-            elif ev.kind == "close":
-                self.injector.record(g, "close", None, self.transport.url)
-                self.transport.disconnect_peer()
-                if self.transport.closed:
-                    self.stopped_reason = "closed by fault plan"
-                    return False
-            elif ev.kind in FRAME_FAULTS:
-                forced = ev.kind
+        open_, forced = self._tick_events(g)
+        if not open_:
+            return False
         i = dev.info()
         if i.state == DeviceState.ARMED and i.started and i.k in self._sent_at \
                 and not (i.has_pending and i.pending_seq == i.k):

@@ -198,11 +198,12 @@ class Emulator:
                 self._pump(time.perf_counter())
 
     # -- one tick --------------------------------------------------------------------------------
-    def _tick(self, t_deadline: float) -> bool:
-        """Events, device tick, SAMPLE out.  False if the port was closed."""
-        self.tick_index += 1
-        g = self.tick_index
-        dev = self.device
+    def _tick_events(self, g: int):
+        """Carry out the fault plan's events of tick ``g`` (stall, muted commands, reboot, close).
+
+        Returns ``(open, forced)``: ``open`` False when the port was closed; ``forced`` the
+        frame fault to apply to this tick's SAMPLE, or None.
+        """
         forced = None
         for ev in self.injector.events_at(g):
             if ev.kind == "stall":
@@ -212,17 +213,27 @@ class Emulator:
                 self._mute_until = g + ev.ticks
                 self.injector.record(g, "drop_commands", None, f"{ev.ticks} ticks")
             elif ev.kind == "reboot":
-                self.injector.record(g, "reboot", None, f"boot tick {dev.k} -> 0")
-                dev.reboot()
+                self.injector.record(g, "reboot", None, f"boot tick {self.device.k} -> 0")
+                self.device.reboot()
                 self._sent_at.clear()
             elif ev.kind == "close":
                 self.injector.record(g, "close", None, self.transport.url)
                 self.transport.disconnect_peer()
                 if self.transport.closed:
                     self.stopped_reason = "closed by fault plan"
-                    return False
+                    return False, None
             elif ev.kind in FRAME_FAULTS:
                 forced = ev.kind
+        return True, forced
+
+    def _tick(self, t_deadline: float) -> bool:
+        """Events, device tick, SAMPLE out.  False if the port was closed."""
+        self.tick_index += 1
+        g = self.tick_index
+        dev = self.device
+        open_, forced = self._tick_events(g)
+        if not open_:
+            return False
         if dev.state == DeviceState.ARMED and dev.k in self._sent_at and dev.pending_seq != dev.k:
             self.counters["commands_missing"] += 1
         for msg in dev.tick():
