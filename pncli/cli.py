@@ -54,7 +54,7 @@ def cli():
            reached (nothing created)
       3    stopped for safety or by a fault (stroke, divergence, link
            lost, disk full); the record is finalised as far as possible
-      130  interrupted (Ctrl-C)
+      130  interrupted (Ctrl-C, SIGTERM, SIGHUP)
     """
 
 
