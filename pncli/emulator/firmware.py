@@ -429,20 +429,8 @@ class FirmwareEmulator(Emulator):
                 self.decoder.frames_ok += 1
                 if inj.drop_first(item, self.tick_index):
                     continue
-                if isinstance(item, Command):
-                    if self.tick_index < self._mute_until:
-                        self.counters["commands_muted"] += 1
-                        continue
-                    if inj.drop_command(self.tick_index, item.seq):
-                        continue
-                    t0 = self._sent_at.get(item.seq)
-                    if t0 is not None:
-                        self.round_trip.add(t_rx - t0)
-                    k = dev.k
-                    if item.seq < k:
-                        self.counters["commands_late"] += 1
-                    elif item.seq == k:
-                        self._t_answer = t_rx
+                if isinstance(item, Command) and not self._admit_command(item, t_rx):
+                    continue
                 if isinstance(item, Arm) and inj.plan.refuse_arm:
                     i = dev.info()
                     st = Status(seq=item.seq, request_type=int(item.TYPE), code=int(StatusCode[inj.plan.refuse_arm]),

@@ -226,6 +226,24 @@ class Emulator:
                 forced = ev.kind
         return True, forced
 
+    def _admit_command(self, item, t_rx: float) -> bool:
+        """A received COMMAND: False if the fault plan mutes or drops it, else its accounting
+        (round trip, late against the device's tick, the answer time of the current tick)."""
+        if self.tick_index < self._mute_until:
+            self.counters["commands_muted"] += 1
+            return False
+        if self.injector.drop_command(self.tick_index, item.seq):
+            return False
+        t0 = self._sent_at.get(item.seq)
+        if t0 is not None:
+            self.round_trip.add(t_rx - t0)
+        k = self.device.k
+        if item.seq < k:
+            self.counters["commands_late"] += 1
+        elif item.seq == k:
+            self._t_answer = t_rx
+        return True
+
     def _tick(self, t_deadline: float) -> bool:
         """Events, device tick, SAMPLE out.  False if the port was closed."""
         self.tick_index += 1
@@ -272,19 +290,8 @@ class Emulator:
                 continue
             if inj.drop_first(item, self.tick_index):
                 continue
-            if isinstance(item, Command):
-                if self.tick_index < self._mute_until:
-                    self.counters["commands_muted"] += 1
-                    continue
-                if inj.drop_command(self.tick_index, item.seq):
-                    continue
-                t0 = self._sent_at.get(item.seq)
-                if t0 is not None:
-                    self.round_trip.add(t_rx - t0)
-                if item.seq < dev.k:
-                    self.counters["commands_late"] += 1
-                elif item.seq == dev.k:
-                    self._t_answer = t_rx
+            if isinstance(item, Command) and not self._admit_command(item, t_rx):
+                continue
             if isinstance(item, Arm) and inj.plan.refuse_arm:
                 replies = [dev.refuse(item, StatusCode[inj.plan.refuse_arm])]
             else:
