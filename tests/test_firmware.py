@@ -10,15 +10,12 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import json
 import random
-import signal
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from emulator_process import EmulatorProcess
 from pncli.backends.serial import SerialBackend
 from pncli.backends.serial.cobs import cobs_decode, cobs_encode, CobsError
 from pncli.backends.serial.codec import StreamDecoder, encode
@@ -580,36 +577,14 @@ def test_calibrate_sensors_against_the_firmware(tmp_path, fwlib):
         assert np.allclose(cal.pot_gain, RIG.sensors.pot_resolution_m, rtol=1e-6)
 
 
-class FirmwareProcess:
-    """``python -m pncli.emulator --firmware`` in its own process (real time; own GIL)."""
-
-    def __init__(self, tmp_path, plan: dict | None = None, mode="realtime"):
-        import tomli_w
-        self.stats_path = tmp_path / "fw-stats.json"
-        cmd = [sys.executable, "-m", "pncli.emulator", "--firmware", "--mode", mode, "--seed", "7",
-               "--stats", str(self.stats_path), "--pty"]
-        if plan:
-            f = tmp_path / "plan.toml"
-            f.write_text(tomli_w.dumps(plan))
-            cmd += ["--faults", str(f)]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.url = self.proc.stdout.readline().strip()
-        assert self.url, self.proc.stderr.read()
-
-    def stop(self) -> dict:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        self.proc.wait(20)
-        return json.loads(self.stats_path.read_text())
-
-
 @needs_cc
 def test_watchdog_trip_in_real_time_with_the_firmware_is_an_event_and_rearmed(tmp_path, monkeypatch, fwlib):
     import pncli.backends.serial.host as host
     monkeypatch.setattr(host.SerialBackend.__init__, "__kwdefaults__",
                         dict(host.SerialBackend.__init__.__kwdefaults__, max_rearms=20))
     monkeypatch.setenv("PNCLI_FIRMWARE_CACHE", str(fwlib.parent.parent))
-    emu = FirmwareProcess(tmp_path, plan={"events": [{"tick": 150, "kind": "drop_commands", "ticks": 5}]})
+    emu = EmulatorProcess(tmp_path, firmware=True,
+                          plan={"events": [{"tick": 150, "kind": "drop_commands", "ticks": 5}]})
     try:
         s = _open_loop(emu.url, tmp_path, duration_s=3.0)
     finally:

@@ -20,6 +20,7 @@ import time
 import numpy as np
 import pytest
 
+from emulator_process import EmulatorProcess
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend
 from pncli.backends.serial.codec import StreamDecoder
@@ -50,30 +51,6 @@ def emulator(mode="lockstep", plan=None, seed=7, tcp=False, initial="vented"):
         emu.join(2)
         tr.close()
         assert emu.error is None, emu.error
-
-
-class EmulatorProcess:
-    """``python -m pncli.emulator`` in its own process (a real-time device must not share the
-    GIL with the host under test); :meth:`stop` ends it and returns its ``--stats``."""
-
-    def __init__(self, tmp_path, mode="realtime", plan: dict | None = None, tcp=False):
-        import tomli_w
-        self.stats_path = tmp_path / "emulator-stats.json"
-        cmd = [sys.executable, "-m", "pncli.emulator", "--mode", mode, "--seed", "7",
-               "--stats", str(self.stats_path)] + (["--tcp", "127.0.0.1:0"] if tcp else ["--pty"])
-        if plan:
-            f = tmp_path / "plan.toml"
-            f.write_text(tomli_w.dumps(plan))
-            cmd += ["--faults", str(f)]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.url = self.proc.stdout.readline().strip()
-        assert self.url, self.proc.stderr.read()
-
-    def stop(self) -> dict:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        self.proc.wait(20)
-        return json.loads(self.stats_path.read_text())
 
 
 def run_open_loop(emu, tmp_path, name="run", **over):
