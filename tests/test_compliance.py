@@ -61,6 +61,8 @@ def test_contact_point_and_force_at_several_points(calibration, tmp_path, alpha_
     # K_i 458 N/m, fitted over 0.2-2 Hz, against the rig's 470 N/m at 0.2 Hz), so the bound is the
     # force estimate's own (10 %), not the 5 % the light rig met with its 2 %
     assert m["hold_stiffness_N_per_mm"] == pytest.approx(5.0, rel=0.10)
+    # and while loading, at low, middle and high contact points alike (the compensation's two terms)
+    assert m["stiffness_err_pct"] < 15
 
 
 def test_servo_compensation_renders_kd_while_loading(calibration, tmp_path):
@@ -68,7 +70,7 @@ def test_servo_compensation_renders_kd_while_loading(calibration, tmp_path):
     compliance, Eq. 12.b); the experiment file's compensation brings the loading slope to K_d."""
     err = {}
     for g in (0.0, None):
-        over = {} if g is None else {"servo_compensation": g}
+        over = {} if g is None else {"servo_compensation": g, "reference_lead": g}
         s = run_experiment(get_experiment("compliance-display"),
                            RunOptions("compliance-display", overrides=over, calibration=calibration,
                                       out=tmp_path / f"cd{g}", progress=False))

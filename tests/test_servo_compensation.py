@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from pncli.compliance.frequency import eq17, r_model
-from pncli.compliance.servo import compensation_tf, r_with_compensation, servo_compliance_rate
+from pncli.compliance.servo import (compensation_tf, r_with_compensation, reference_lag_s, reference_lead_tf,
+                                   servo_compliance_rate, tracking_lag_s)
 from pncli.control.params import load_controller
 from pncli.control.position import PositionController
 from pncli.plant.rig import SimulatedRig
@@ -47,3 +48,48 @@ def test_controller_adds_gamma_tau_times_the_force_rate(rig):
     assert np.allclose(h_d[:3] + Kinv[:3, :3] @ f[:3], 0.8 * tau * rate[:3], rtol=1e-3)
     ctl.set_compensation(None)
     assert np.allclose(ctl.compliance_step(np.zeros(6), f), -Kinv @ f)   # the paper's Eq. 11
+
+
+def _display_compliance_slope(gamma, rho, T_d_s, K=2720.0):
+    """``(H/F − K⁻¹)/s`` at a low frequency: the displayed compliance's first-order term (s)."""
+    f = np.array([1e-3])
+    s = 2j * np.pi * f
+    R = r_model(f, IMP, 0.955, 8.0, 1.0, K, gamma, 0.1, rho, T_d_s)
+    G_r = 64.0 / (s * s + 16.0 * s + 64.0)
+    return ((G_r / R - 1 / K) / s)[0]
+
+
+@pytest.mark.parametrize("T_d_s", [0.0, 0.03])
+def test_gamma_and_rho_one_cancel_the_displayed_compliance_to_first_order(T_d_s):
+    K = 2720.0
+    tau = servo_compliance_rate(IMP[0], 0.955, 8.0, 1.0)
+    T_r = reference_lag_s(8.0, 1.0)
+    assert T_r == pytest.approx(0.25)
+    # the paper's Eq. 11: the servo's compliance softens, the lag behind H_d stiffens
+    assert _display_compliance_slope(0.0, 0.0, T_d_s, K).real == pytest.approx(tau - (T_r + T_d_s) / K, rel=0.02)
+    # gamma alone leaves the lag: stiff whatever tau
+    assert _display_compliance_slope(1.0, 0.0, T_d_s, K).real == pytest.approx(-(T_r + T_d_s) / K, rel=0.02)
+    # both: what is left is small beside either term
+    assert abs(_display_compliance_slope(1.0, 1.0, T_d_s, K)) < 0.02 * tau
+
+
+def test_controller_leads_the_displacement_by_rho_T_r_plus_T_d(rig):
+    cp = load_controller()
+    ctl = PositionController(cp, SimulatedRig(rig, seed=0).geometry)
+    Kinv = np.diag([1 / 2720.0, 1 / 2720.0, 1 / 10880.0, 0, 0, 0])
+    ctl.set_compliance(Kinv)
+    T_r, T_d = np.full(3, 0.25), np.array([0.028, 0.03, 0.032])
+    ctl.set_compensation(None, reference_lead_tf(1.0, T_r, 0.1, T_d))
+    rate = np.array([5.0, -3.0, 2.0, 0.0, 0.0, 0.0])    # N/s
+    for k in range(200):
+        f = rate * k * cp.period_s
+        h_d = ctl.compliance_step(np.zeros(6), f)
+    assert np.allclose(h_d[:3] + Kinv[:3, :3] @ f[:3], -(T_r + T_d) * (Kinv[:3, :3] @ rate[:3]), rtol=1e-3)
+
+
+def test_tracking_lag_recovers_a_known_delay():
+    t = np.arange(0.0, 3.0, 0.01)
+    h_model = 1.0 - np.exp(-np.clip(t - 0.5, 0.0, None) / 0.2) * (t > 0.5)
+    h = np.interp(t - 0.027, t, h_model) + 1e-4 * np.random.default_rng(0).standard_normal(t.size)
+    assert tracking_lag_s(t, h, h_model) == pytest.approx(0.027, abs=1e-3)
+    assert tracking_lag_s(t, h_model, h_model) == 0.0

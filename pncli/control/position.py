@@ -93,6 +93,7 @@ class PositionController:
                                                 cp.platform_inertia_kg_m2)
         self.Kinv = np.zeros((6, 6))
         self._comp = None
+        self._lead = None
         self._started = False
         self._pi = np.zeros(6)
         self.h = np.zeros(6)
@@ -103,18 +104,24 @@ class PositionController:
         """Set ``K^-1`` of Eq. 11 (6x6, m/N and rad/(N m)); zero for position control."""
         self.Kinv = np.asarray(Kinv, float).reshape(6, 6)
 
-    def set_compensation(self, tfs) -> None:
-        """Cancel part of the servo's own compliance in Eq. 11 (x, y, z; ours, not the paper's).
+    def set_compensation(self, tfs, lead_tfs=None) -> None:
+        """Cancel the servo's own compliance and its reference model's lag in Eq. 11 (x, y, z; ours).
 
-        ``tfs``: three continuous ``(num, den)``, ``γ C_s`` of :mod:`pncli.compliance.servo`;
-        ``H_d = H_r − K⁻¹ F_m + γ C_s F_m``.  ``None`` returns to the paper's Eq. 11.
+        ``tfs``: three continuous ``(num, den)``, ``γ C_s``; ``lead_tfs``: three, ``ρ C_r``
+        (:mod:`pncli.compliance.servo`); ``H_d = H_r − (1 + ρ C_r) K⁻¹ F_m + γ C_s F_m``.
+        ``None`` leaves that term out; both ``None`` is the paper's Eq. 11.
         """
         self._comp = None if tfs is None else DiagonalBlock(tfs, self.cp.period_s, DISCRETISATION["C_s"],
                                                            "gamma C_s")
+        self._lead = None if lead_tfs is None else DiagonalBlock(lead_tfs, self.cp.period_s, DISCRETISATION["C_s"],
+                                                                 "rho C_r")
 
     def compliance_step(self, h_ref, f_m) -> np.ndarray:
-        """One sample of Eq. 11, ``H_d = H_r − K⁻¹ F_m``, plus the compensation when one is set."""
-        h_d = h_ref - self.Kinv @ f_m
+        """One sample of Eq. 11, ``H_d = H_r − K⁻¹ F_m``, plus the compensation terms that are set."""
+        y = self.Kinv @ f_m
+        h_d = h_ref - y
+        if self._lead is not None:
+            h_d[:3] -= self._lead.step(y[:3])
         if self._comp is not None:
             h_d[:3] += self._comp.step(f_m[:3])
         return h_d

@@ -174,7 +174,8 @@ class ComplianceDisplay(Experiment):
         est.end_tare()
         s.rec.event(s.t_s, "tared: the estimate is the external force from here")
         ctl.set_compliance(compliance_matrix(self._K(math.pi / 2)))
-        use_servo_compensation(ctx, p.servo_compensation, p.compensation_filter_s, self._cal.K_i)
+        use_servo_compensation(ctx, p.servo_compensation, p.compensation_filter_s, self._cal.K_i, p.reference_lead,
+                               p.servo_lag_s)
         plant = getattr(ctx.backend, "plant", None)
         if plant is not None:   # on the simulator the finger is part of the plant; on a rig it is a person
             plant.set_finger(FingerContact(alpha, beta, push_profile(p, self.t_push + (first.t_s or 0.0))))

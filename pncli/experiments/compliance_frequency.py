@@ -117,7 +117,8 @@ class ComplianceFrequency(Experiment):
             raise PncliError("compliance-frequency needs the simulated finger (a person cannot push a multisine)")
         Kinv = compliance_matrix(self._K())
         s.ctl.set_compliance(Kinv)
-        use_servo_compensation(ctx, p.servo_compensation, p.compensation_filter_s, ctx.calibration["K_i"])
+        use_servo_compensation(ctx, p.servo_compensation, p.compensation_filter_s, ctx.calibration["K_i"],
+                               p.reference_lead, p.servo_lag_s)
         for a in p.axes:
             al, be = _DIRS[a]
             t0 = s.t_s
@@ -163,7 +164,7 @@ class ComplianceFrequency(Experiment):
             out[a] = -F[idx] * Gr / H[idx]
         return out
 
-    def _model(self, reader, f_hz, gamma=None):
+    def _model(self, reader, f_hz, gamma=None, rho=None):
         cal = reader.metadata.get("calibration") or {}
         cp = reader.metadata.get("controller", {})
         Tq, Tp, bn = cp["T_q_s"], cp["T_p_s"], cp["b_n_N_s_per_m"]
@@ -173,8 +174,11 @@ class ComplianceFrequency(Experiment):
         wn = cp["wn_rad_per_s"]
         zeta = cp["zeta"]
         g = self.p.servo_compensation if gamma is None else gamma
+        rho = self.p.reference_lead if rho is None else rho
         T_f = self.p.compensation_filter_s
-        return {a: r_model(f_hz, imp, jtj[i], wn[i], zeta[i], K[i], g, T_f) for i, a in enumerate("xyz")}, K
+        T_d = self.p.servo_lag_s
+        return {a: r_model(f_hz, imp, jtj[i], wn[i], zeta[i], K[i], g, T_f, rho, T_d[i])
+                for i, a in enumerate("xyz")}, K
 
     def analyse(self, reader):
         meas = self._measured(reader)
@@ -209,11 +213,12 @@ class ComplianceFrequency(Experiment):
         fig, axs = new_figure(1, 1, w=8.4, h_per_row=3.6)
         measured = measured_on(reader.metadata.get("run", {}))
         ax = axs[0, 0]
-        g = self.p.servo_compensation
-        paper = self._model(reader, f, gamma=0.0)[0] if g > 0 else {}
+        g, rho = self.p.servo_compensation, self.p.reference_lead
+        ours = g > 0 or rho > 0
+        paper = self._model(reader, f, gamma=0.0, rho=0.0)[0] if ours else {}
         for i, a in enumerate("xyz"):
             ax.semilogx(f, 20 * np.log10(np.abs(model[a]) / K[i]), "-", color=f"C{i}",
-                        label=f"{a}: model, Eq. 12.b" + (f" + compensation {g:g}" if g > 0 else ""))
+                        label=f"{a}: model, Eq. 12.b" + (f" + compensation γ {g:g}, ρ {rho:g}" if ours else ""))
             if a in paper:
                 ax.semilogx(f, 20 * np.log10(np.abs(paper[a]) / K[i]), ":", color=f"C{i}", lw=1.2,
                             label=f"{a}: the paper's Eq. 11 (model)")

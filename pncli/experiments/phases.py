@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pncli.compliance.servo import compensation_tf, servo_compliance_rate
+from pncli.compliance.servo import compensation_tf, reference_lag_s, reference_lead_tf, servo_compliance_rate
 from pncli.config.schema import param
 from pncli.errors import PncliError
 
@@ -26,6 +26,12 @@ class DisplayLawParams:
                                     help="equal on x, y, z: Eq. 13's argument needs the same C1 on the three axes")
     servo_compensation: float = param(0.0, unit="1", min=0.0, max=1.0,
                                       help="fraction of the servo's own compliance cancelled (0: the paper's Eq. 11)")
+    reference_lead: float = param(0.0, unit="1", min=0.0, max=1.0,
+                                  help="fraction of the reference model's lag cancelled on Eq. 11's displacement "
+                                       "(0: the paper's Eq. 11)")
+    servo_lag_s: tuple[float, ...] = param((0.0,) * 3, unit="s", min=0.0, max=0.2,
+                                           help="the servo's lag behind its reference model on x, y, z "
+                                                "(`pncli run step-response` metric lag_behind_model_s)")
     compensation_filter_s: float = param(0.1, unit="s", positive=True,
                                          help="time constant of the compensation's derivative filter")
 
@@ -54,18 +60,22 @@ def require_identified_calibration(ctx, gamma: float, where) -> None:
                          "simulator; or set servo_compensation = 0 (the paper's Eq. 11)")
 
 
-def use_servo_compensation(ctx, gamma: float, T_f_s: float, K_imp_N_per_m: float) -> None:
-    """Give the controller the display's servo-compliance compensation (``γ = 0``: none).
+def use_servo_compensation(ctx, gamma: float, T_f_s: float, K_imp_N_per_m: float, rho: float = 0.0,
+                           T_d_s=(0.0, 0.0, 0.0)) -> None:
+    """Give the controller the display's compensation (``γ = ρ = 0``: none, the paper's Eq. 11).
 
-    ``τ`` from the calibration's ``K_imp``, the geometry's ``JᵀJ`` at home and the controller's
-    ``C1`` (:mod:`pncli.compliance.servo`); the rig's truth is never read.
+    ``γ C_s``: ``τ`` from the calibration's ``K_imp``, the geometry's ``JᵀJ`` at home and the
+    controller's ``C1``; ``ρ C_r``: ``T_r`` from the reference model and the servo's measured lag
+    ``T_d`` behind it (:mod:`pncli.compliance.servo`).
+    The rig's truth is never read.
     """
-    if gamma <= 0:
-        ctx.session.ctl.set_compensation(None)
-        return
-    tau = servo_compliance_rate(K_imp_N_per_m, np.diag(ctx.geometry.jtj())[:3],
-                                np.asarray(ctx.cp.wn_rad_per_s[:3]), np.asarray(ctx.cp.zeta[:3]))
-    ctx.session.ctl.set_compensation(compensation_tf(gamma, tau, T_f_s))
+    wn, zeta = np.asarray(ctx.cp.wn_rad_per_s[:3]), np.asarray(ctx.cp.zeta[:3])
+    comp = None
+    if gamma > 0:
+        comp = compensation_tf(gamma, servo_compliance_rate(K_imp_N_per_m, np.diag(ctx.geometry.jtj())[:3],
+                                                            wn, zeta), T_f_s)
+    lead = reference_lead_tf(rho, reference_lag_s(wn, zeta), T_f_s, np.asarray(T_d_s, float)) if rho > 0 else None
+    ctx.session.ctl.set_compensation(comp, lead)
 
 
 def lift_reference(h0: np.ndarray, lift_s: float):

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pncli.compliance.servo import tracking_lag_s
 from pncli.config.schema import param
 from pncli.control.params import AXES
 from pncli.errors import PncliError
@@ -143,6 +144,7 @@ class StepResponse(Experiment):
             exc = np.abs(sg["h"][:, others] - sg["h_before"][others]).max(axis=0) / amps[others] * 100
             cross = float(exc.max())
             metrics[a] = {"rms_dev_pct": rms, "steady_state_err_pct": sse, "max_cross_coupling_pct": cross,
+                          "lag_behind_model_s": tracking_lag_s(sg["t"], sg["h"][:, i], sg["hm"][:, i]),
                           "step": float(amp), "unit": "m" if i < 3 else "rad"}
             checks.append(Check(f"{a}.rms_dev_pct", rms, lim["rms_dev_pct"]))
             checks.append(Check(f"{a}.steady_state_err_pct", sse, lim["steady_state_err_pct"]))
