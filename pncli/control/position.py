@@ -120,7 +120,7 @@ class PositionController:
         """One sample of Eq. 11, ``H_d = H_r − K⁻¹ F_m``, plus the compensation terms that are set."""
         y = self.Kinv @ f_m
         h_d = h_ref - y
-        if self._lead is not None:
+        if self._lead is not None:   # the lead acts on the displacement H_d moves by, whatever moves it (F_m or K)
             h_d[:3] -= self._lead.step(y[:3])
         if self._comp is not None:
             h_d[:3] += self._comp.step(f_m[:3])
