@@ -269,9 +269,7 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
 # -- plot, compare ---------------------------------------------------------------------
 def _experiment_of_record(log):
     """The record at ``log`` and its experiment object rebuilt from the record alone."""
-    import tomllib
-    from pncli.config.schema import build
-    from pncli.experiments.base import ExperimentFile
+    from pncli.experiments.base import experiment_file_of_record
     from pncli.experiments.registry import get_experiment
     from pncli.recorder import open_record
     from pncli.recorder.runs import resolve_record
@@ -285,13 +283,7 @@ def _experiment_of_record(log):
                          + (f": {s.get('reason')}" if s.get("reason") else "") + "); nothing to draw")
     cls = get_experiment(rd.metadata.get("run", {}).get("experiment"))
     text = rd.attachments.get("experiment.toml", b"").decode()
-    raw = tomllib.loads(text) if text else {}
-    try:
-        params = build(cls.Params, rd.metadata.get("experiment", {}).get("parameters", {}), str(path), "parameters.")
-    except TypeError as exc:  # a record of another pncli version
-        raise PncliError(f"{path}: cannot rebuild the experiment's parameters ({exc})") from None
-    ef = ExperimentFile(path=path, raw=raw, params=params, reference=raw.get("reference", {}),
-                        checks=raw.get("checks", {}), text=text)
+    ef = experiment_file_of_record(cls, path, rd.metadata, text)
     return path, rd, cls(ef)
 
 
@@ -342,10 +334,6 @@ def _figures(exp, rd, out_dir, log, **kw):
         return exp.figures(rd, out_dir, **kw)
     except PncliError:
         raise
-    except TypeError:
-        if kw:
-            raise PncliError(f"{exp.name} has no overlay figures yet") from None
-        raise
     except OSError as exc:
         raise PncliError(f"cannot write the figures in {out_dir}: {exc.strerror or exc}") from None
     except (IndexError, KeyError, ValueError) as exc:
@@ -363,7 +351,6 @@ def _figures(exp, rd, out_dir, log, **kw):
 def compare(log_a, log_b, out, as_json, fig_format, dpi):
     """Two runs of the same experiment (say sim against rig): both runs' metrics and checks,
     their differences (B - A), and overlay figures where the experiment has them."""
-    import inspect
     from pncli.experiments.compare import compare_summary
     from pncli.plotting.style import output
     from pncli.validate import check_figure_dir, make_dir
@@ -379,12 +366,10 @@ def compare(log_a, log_b, out, as_json, fig_format, dpi):
     doc = compare_summary(label_a, label_b, ra.metadata.get("run", {}), rb.metadata.get("run", {}), ma, mb,
                           [c.to_dict() for c in ca], [c.to_dict() for c in cb])
     figs = []
-    params = inspect.signature(ea.figures).parameters
-    if getattr(ea, "overlays", False) and "others" in params:
+    if ea.overlays:
         make_dir(out)
-        kw = {"label": label_a} if "label" in params else {}
         with output(fig_format, dpi):
-            figs = [str(f) for f in _figures(ea, ra, Path(out), log_a, others=[(label_b, rb)], **kw)]
+            figs = [str(f) for f in _figures(ea, ra, Path(out), log_a, others=[(label_b, rb)], label=label_a)]
     doc["figures"] = figs
     if as_json:
         from pncli.recorder.metadata import to_jsonable

@@ -247,18 +247,13 @@ def test_identify_run(identified, geometry, cp):
 
 def test_identify_analysis_from_record_alone(identified, tmp_path):
     """A fresh experiment object built from the record reproduces the metrics and the figure."""
-    import tomllib
-    from pncli.config.schema import build
-    from pncli.experiments.base import ExperimentFile
+    from pncli.experiments.base import experiment_file_of_record
     from pncli.experiments.identify import Identify
     from pncli.recorder import open_record
     s, d = identified
     rd = open_record(s["record"])
     text = rd.attachments["experiment.toml"].decode()
-    raw = tomllib.loads(text)
-    params = build(Identify.Params, rd.metadata["experiment"]["parameters"], "record", "parameters.")
-    exp = Identify(ExperimentFile(path=Path(s["record"]), raw=raw, params=params, reference={},
-                                  checks=raw["checks"], text=text))
+    exp = Identify(experiment_file_of_record(Identify, Path(s["record"]), rd.metadata, text))
     m, _ = exp.analyse(rd)
     assert m["K_i"] == pytest.approx(s["metrics"]["K_i"]) and m["T2"] == pytest.approx(s["metrics"]["T2"])
     assert exp.figures(rd, tmp_path)[0].is_file()

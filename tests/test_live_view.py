@@ -52,14 +52,10 @@ def test_live_view_streams_during_the_run_the_replays_entities(tmp_path):
     path = tmp_path / "r.mcap"
     rec = Recorder(path, {"run": {"experiment": "live"}}, centre_height_m=g.centre_height_m)
     rec.event_listeners.append(view.event)
-    session = Session(backend, PositionController(cp, g), rec)
+    def tick_done(n):  # the wall clock advances 10 ms a tick (real time)
+        now[0] += 0.01 * n
+    session = Session(backend, PositionController(cp, g), rec, progress=tick_done)
     session.viewer = view
-    ticks = []
-
-    def on_tick(sess, sample, out):  # the wall clock advances 10 ms a tick (real time)
-        now[0] += 0.01
-        ticks.append(sess.t_s)
-    session.on_tick = on_tick
     with backend:
         session.first()
         rec.event(0.0, "start")

@@ -10,16 +10,28 @@ backend honours the same rule, so sim and serial runs are the same experiment.
 The simulator's ground truth is *not* part of this interface: a backend that has it
 exposes it through :meth:`Backend.ground_truth` for the record and for evaluation only;
 controllers and estimators never call it.
+
+What only a simulated rig can do (a finger that pushes the shell, a force along a link,
+its ground truth) is an optional capability, :class:`PushCapable`, that a backend declares
+by deriving from it (:class:`~pncli.backends.sim.SimBackend` does).  An experiment asks
+for it with :func:`pusher` (None on a rig: there a person or an exciter pushes) or
+:func:`require_pusher` (an ``error:`` naming what it needs), and the runner refuses an
+experiment that needs it (:attr:`~pncli.experiments.base.Experiment.needs_pushing`) on a
+backend without it with :func:`can_push`, before anything is created.
 """
 
 from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
-__all__ = ["SensorSample", "AppliedCommand", "Backend", "LinkLost", "SAFE_DUTIES"]
+from pncli.errors import PncliError
+
+__all__ = ["SensorSample", "AppliedCommand", "Backend", "LinkLost", "SAFE_DUTIES", "PushCapable", "can_push",
+           "pusher", "require_pusher"]
 
 #: Safe state: every coil off, i.e. every chamber vented to the exhaust.
 SAFE_DUTIES = np.zeros(6)
@@ -119,6 +131,14 @@ class Backend(abc.ABC):
         """Self-description for the record (backend kind, port, parameters)."""
         return {"backend": self.name, "period_s": self.period_s}
 
+    def link_metrics(self) -> dict | None:
+        """Link quality of the armed run (:mod:`pncli.experiments.link`); None without a link."""
+        return None
+
+    def timing(self) -> dict | None:
+        """Timing and link statistics for the run summary; None without a link."""
+        return None
+
     def __enter__(self):
         self.connect()
         return self
@@ -126,3 +146,47 @@ class Backend(abc.ABC):
     def __exit__(self, *exc):
         self.disconnect()
         return False
+
+
+class PushCapable(abc.ABC):
+    """Optional capability of a backend: push on the rig, and show its truth (the simulator).
+
+    A backend that has it derives from this class as well as from :class:`Backend`; a real
+    rig has none of it (a person pushes, an external exciter loads a link, and nothing
+    knows the truth).  The forces are functions of the rig's own time (s since it started,
+    the samples' ``t_s``).
+    """
+
+    @abc.abstractmethod
+    def set_finger(self, alpha_rad: float, beta_rad: float, push_N: Callable[[float], float]) -> None:
+        """Put a finger on the shell at (α, β) pressing along the inward normal with ``push_N(t)`` (N)."""
+
+    @abc.abstractmethod
+    def remove_finger(self) -> None:
+        """Take the finger off the shell."""
+
+    @abc.abstractmethod
+    def set_link_force(self, force_N: Callable[[float], np.ndarray] | None) -> None:
+        """Apply ``force_N(t) -> (6,)`` compressive forces along the links, N (None: none)."""
+
+    @abc.abstractmethod
+    def ground_truth(self) -> dict:
+        """The rig's truth at the last sample (record and evaluation only)."""
+
+
+def can_push(backend: Backend | type) -> bool:
+    """Whether a backend (an instance or its class) has :class:`PushCapable`."""
+    return issubclass(backend, PushCapable) if isinstance(backend, type) else isinstance(backend, PushCapable)
+
+
+def pusher(backend: Backend) -> PushCapable | None:
+    """``backend`` as :class:`PushCapable`, or None when it has no such ability (a real rig)."""
+    return backend if isinstance(backend, PushCapable) else None
+
+
+def require_pusher(backend: Backend, who: str, why: str) -> PushCapable:
+    """``backend`` as :class:`PushCapable`; :class:`~pncli.errors.PncliError` (exit 2) naming ``why`` otherwise."""
+    if not isinstance(backend, PushCapable):
+        raise PncliError(f"{who} needs a backend that can push on the rig (the simulator, --backend sim); "
+                         f"the {backend.name} backend cannot: {why}")
+    return backend

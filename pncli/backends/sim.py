@@ -8,15 +8,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from pncli.backends.base import AppliedCommand, Backend, SensorSample
+from typing import Callable
+
+from pncli.backends.base import AppliedCommand, Backend, PushCapable, SensorSample
 from pncli.plant.params import RigParams
-from pncli.plant.rig import SimulatedRig
+from pncli.plant.rig import FingerContact, SimulatedRig
 
 __all__ = ["SimBackend"]
 
 
-class SimBackend(Backend):
+class SimBackend(Backend, PushCapable):
     """Lock-step simulated rig: each :meth:`get_observation` advances one period.
+
+    It has the simulator's capability (:class:`~pncli.backends.base.PushCapable`): a finger
+    on the shell, forces along the links, the ground truth.
 
     Parameters
     ----------
@@ -72,6 +77,16 @@ class SimBackend(Backend):
 
     def ground_truth(self) -> dict:
         return self.plant.truth()
+
+    # -- PushCapable ---------------------------------------------------------------------
+    def set_finger(self, alpha_rad: float, beta_rad: float, push_N: Callable[[float], float]) -> None:
+        self.plant.set_finger(FingerContact(alpha_rad, beta_rad, push_N))
+
+    def remove_finger(self) -> None:
+        self.plant.set_finger(None)
+
+    def set_link_force(self, force_N: Callable[[float], np.ndarray] | None) -> None:
+        self.plant.set_link_force(force_N)
 
     def describe(self) -> dict:
         return {"backend": "sim", "period_s": self.period_s, "seed": self.seed, "initial": self.initial,

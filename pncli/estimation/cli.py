@@ -96,7 +96,7 @@ def identify(link, fmin_hz, fmax_hz, save, as_json, **kw):
     if path is not None and summary.get("status") == "completed":
         from pncli.experiments.base import experiments_dir, load_experiment_file
         cfg = Path(kw["config"]) if kw.get("config") else experiments_dir() / "identify.toml"
-        thr = float(load_experiment_file(cfg, Identify.Params, overrides, Identify.Checks).checks["coherence_min"])
+        thr = float(load_experiment_file(cfg, Identify.Params, overrides, Identify.Checks).checks.coherence_min)
         summary["calibration"] = str(save_from_summary(summary, path, thr))
         if not as_json:
             click.echo(f"calibration: {summary['calibration']}")

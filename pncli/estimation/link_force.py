@@ -115,8 +115,8 @@ def estimate_link_forces(err, K_i: float, T2_s: float, T1_s: float, dt: float,
 class LinkForceEstimator:
     """Session estimator: Eq. 3 per link with Eq. 17, and Eq. 5 ``f_m = J^T f_e``.
 
-    Install with ``session.estimator = LinkForceEstimator(...)``; each tick
-    :meth:`step` returns the ``/estimate`` fields.  Until :meth:`tare` is called the
+    The estimator of a :class:`~pncli.compliance.loop.ComplianceLoop` that the session
+    steps; each tick :meth:`step` returns the ``/estimate`` fields.  Until :meth:`tare` is called the
     estimate is 0 and ``valid`` is false.
 
     Parameters
@@ -140,8 +140,9 @@ class LinkForceEstimator:
         self.tared = True
 
     def step(self, sample, out) -> dict:
-        """One tick: ``sample`` is unused (kept for the session interface), ``out`` the
-        controller output (``sl_d_m_per_s``, ``sl_m_per_s``, ``h``)."""
+        """One tick: ``sample`` is unused (kept for the loop's interface), ``out`` the
+        controller output or :class:`~pncli.compliance.loop.ServoSignals` (``sl_d_m_per_s``,
+        ``sl_m_per_s``, ``h``)."""
         if not self.tared:
             return {"f_link_N": np.zeros(6), "f_m": np.zeros(6), "force_norm_N": 0.0, "valid": False}
         f = self.filter.step(np.asarray(out.sl_d_m_per_s) - np.asarray(out.sl_m_per_s))

@@ -12,21 +12,23 @@ The runner (:mod:`pncli.experiments.runner`) owns start-up, the tick loop and th
 shut-down in a ``finally`` that vents the valves.
 
 The experiment file has three tables: ``[parameters]`` (the ``Params``), ``[reference]``
-(the paper's values, free-form, for the report) and ``[checks]`` (thresholds, numbers).
+(the paper's values, free-form, for the report) and ``[checks]`` (thresholds, typed by the
+experiment's ``Checks`` dataclass like ``[parameters]`` by ``Params``).
 """
 
 from __future__ import annotations
 
-import dataclasses
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from pncli.config.schema import build, load_toml, param
-from pncli.errors import ConfigError
+from pncli.errors import ConfigError, PncliError
 
-__all__ = ["Experiment", "ExperimentFile", "Check", "LinkChecks", "NoChecks", "load_experiment_file", "experiments_dir"]
+__all__ = ["Experiment", "ExperimentFile", "Check", "LinkChecks", "NoChecks", "load_experiment_file",
+           "experiment_file_of_record", "experiments_dir"]
 
 
 def experiments_dir() -> Path:
@@ -63,24 +65,24 @@ class Check:
 
 @dataclass
 class ExperimentFile:
-    """A loaded experiment file."""
+    """A loaded experiment file: its ``[parameters]`` and ``[checks]`` typed (``Params``, ``Checks``)."""
 
     path: Path
     raw: dict
     params: object
     reference: dict
-    checks: dict
+    checks: object
     text: str = ""
 
 
 def load_experiment_file(path: Path, params_cls, overrides: dict | None = None,
-                         checks_cls=None) -> ExperimentFile:
+                         checks_cls: type | None = None) -> ExperimentFile:
     """Load ``path``; ``overrides`` (dotted names under ``parameters``) replace file values.
 
-    ``checks_cls`` (the experiment's ``Checks`` dataclass) types the ``[checks]`` table
-    like ``[parameters]``: an unknown key (a typo) or a missing threshold is an error, and
-    the threshold's one value is the file's.  ``ExperimentFile.checks`` is then the
-    complete, checked table as a dict.
+    ``checks_cls`` (the experiment's ``Checks`` dataclass; default :class:`NoChecks`, the
+    link checks only) types the ``[checks]`` table like ``[parameters]``: an unknown key (a
+    typo) or a missing threshold is an error, and the threshold's one value is the file's.
+    ``ExperimentFile.checks`` is the built ``Checks`` object (attributes, not keys).
     """
     raw = load_toml(path)
     where = str(path)
@@ -91,17 +93,28 @@ def load_experiment_file(path: Path, params_cls, overrides: dict | None = None,
     for k, v in (overrides or {}).items():
         table[k] = v
     params = build(params_cls, table, where, prefix="parameters.")
-    checks = raw.get("checks", {})
-    if checks_cls is not None:
-        checks = dataclasses.asdict(build(checks_cls, checks, where, prefix="checks."))
-    else:
-        if not isinstance(checks, dict):
-            raise ConfigError(f"{where}: 'checks' must be a table")
-        for k, v in checks.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-                raise ConfigError(f"{where}: 'checks.{k}' must be a finite number")
+    checks = build(checks_cls or NoChecks, raw.get("checks", {}), where, prefix="checks.")
     return ExperimentFile(path=Path(path), raw=raw, params=params, reference=raw.get("reference", {}),
                           checks=checks, text=Path(path).read_text(encoding="utf-8"))
+
+
+def experiment_file_of_record(exp_cls, path: Path, metadata: dict, text: str) -> ExperimentFile:
+    """The :class:`ExperimentFile` of a recorded run, rebuilt from the record alone.
+
+    ``metadata`` is the record's metadata (its ``experiment`` entry holds the run's complete
+    parameters and checks), ``text`` the attached ``experiment.toml``.  Both tables are
+    typed as when the run started; a record whose tables no longer fit the experiment (of
+    another pncli version) is a :class:`~pncli.errors.PncliError`.
+    """
+    raw = tomllib.loads(text) if text else {}
+    recorded = metadata.get("experiment", {})
+    try:
+        params = build(exp_cls.Params, recorded.get("parameters", {}), str(path), "parameters.")
+        checks = build(exp_cls.Checks, recorded.get("checks", raw.get("checks", {})), str(path), "checks.")
+    except (TypeError, ConfigError) as exc:  # a record of another pncli version
+        raise PncliError(f"{path}: cannot rebuild the experiment's parameters and checks ({exc})") from None
+    return ExperimentFile(path=Path(path), raw=raw, params=params, reference=raw.get("reference", {}),
+                          checks=checks, text=text)
 
 
 @dataclass(frozen=True)
@@ -124,7 +137,11 @@ class NoChecks(LinkChecks):
 
 
 class Experiment:
-    """Base class of experiments (see the module docstring)."""
+    """Base class of experiments (see the module docstring).
+
+    Every hook the runner, ``pncli plot``, ``pncli compare`` and ``pncli sweep`` call is
+    declared here with its default; an experiment overrides what it has.
+    """
 
     name: str = ""
     title: str = ""
@@ -133,8 +150,14 @@ class Experiment:
     uses_calibration: bool = False
     #: The ``[checks]`` thresholds (a dataclass of :func:`~pncli.config.schema.param`).
     Checks: type = NoChecks
-    #: False for an experiment that needs the simulator (refused with --backend serial).
-    serial_ok: bool = True
+    #: Why the experiment needs a backend that pushes on the rig
+    #: (:class:`~pncli.backends.base.PushCapable`, the simulator); "" runs on any backend.
+    #: The runner refuses it on a backend without the capability (exit 2, nothing created).
+    needs_pushing: str = ""
+    #: The metrics ``pncli sweep`` plots against the swept parameters (() : every numeric one).
+    sweep_metrics: tuple[str, ...] = ()
+    #: Whether :meth:`figures` overlays further runs (``others``; ``pncli compare``).
+    overlays: bool = False
 
     def __init__(self, file: ExperimentFile):
         self.file = file
@@ -143,6 +166,10 @@ class Experiment:
     # lifecycle hooks --------------------------------------------------------------
     def validate(self, ctx) -> None:
         """Refuse bad parameters (raise PncliError) before the run folder exists."""
+
+    def total_ticks(self) -> int:
+        """The run's length in device ticks (0: not known ahead; no progress total, no length check)."""
+        return 0
 
     def setup(self, ctx) -> None:
         """Put external forces and the controller in their initial state."""
@@ -153,5 +180,10 @@ class Experiment:
     def analyse(self, reader) -> tuple[dict, list[Check]]:
         return {}, []
 
-    def figures(self, reader, out_dir: Path) -> list[Path]:
+    def figures(self, reader, out_dir: Path, others=(), label: str | None = None) -> list[Path]:
+        """The experiment's figures from the record ``reader``, written in ``out_dir``.
+
+        ``others`` (``[(label, reader)]``) are further runs to overlay and ``label`` names this
+        one; only an experiment with :attr:`overlays` draws them, the others ignore them.
+        """
         return []

@@ -19,14 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
+from pncli.backends.base import pusher
 from pncli.compliance.contact import ContactEstimator
-from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, compliance_matrix, unit_vector
+from pncli.compliance.loop import ESTIMATE, ComplianceLoop, StiffnessLaw, StrokeGuard
+from pncli.compliance.stiffness import STIFFNESS_RULES
 from pncli.config.schema import param
-from pncli.errors import PncliError, RunAborted
+from pncli.errors import PncliError
+from pncli.estimation.link_force import Eq17Filter
 from pncli.experiments.base import Check, Experiment, LinkChecks
 from pncli.experiments.phases import (DisplayLawParams, lift_reference, require_identified_calibration, use_reference_model,
                                      use_servo_compensation)
-from pncli.plant.rig import FingerContact
 
 __all__ = ["ComplianceDisplay", "push_profile"]
 
@@ -113,74 +115,43 @@ class ComplianceDisplay(Experiment):
         p = self.p
         return int(round((self.t_push + p.rise_s + p.hold_s + p.release_s + p.after_s) / 0.01))
 
-    def _K(self, beta_rad: float) -> np.ndarray:
-        return axis_stiffness(self.p.kd_N_per_mm * 1e3, beta_rad, self.p.stiffness_rule)
-
     def execute(self, ctx) -> None:
         p = self.p
         s = ctx.session
         first = s.first()
         lift = lift_reference(ctx.geometry.forward(first.rod_m).h, p.lift_s)
-        from pncli.estimation.link_force import Eq17Filter
         cp = ctx.cp
         cal = self._cal
         eq3 = Eq17Filter(cal.K_i, cal.T2_s, cal.T1_s, cp.period_s)   # Eq. 3 with the calibration's Eq. 17
-        est = ContactEstimator(ctx.geometry, lambda sample, out: eq3.step(out.sl_d_m_per_s - out.sl_m_per_s),
+        est = ContactEstimator(ctx.geometry, lambda sample, servo: eq3.step(servo.sl_d_m_per_s - servo.sl_m_per_s),
                                p.threshold_N)
-        s.estimator = est
-        alpha, beta = math.radians(p.alpha_deg), math.radians(p.beta_deg)
-        shell_r = ctx.rig.platform.shell_radius_m
-        ctl = s.ctl
-        stroke = ctx.geometry.stroke_m
+        law = StiffnessLaw(p.kd_N_per_mm * 1e3, p.stiffness_rule)
+        # Fig. 6: the estimate (one tick late, ForceTiming's default) sets K(beta) and enters Eq. 11
+        # from the push on; the stroke guard stops a push the rig cannot display
+        loop = ComplianceLoop(cp.period_s, est, stiffness=law, shell_radius_m=ctx.rig.platform.shell_radius_m,
+                              guard=StrokeGuard(ctx.geometry.stroke_m, p.stop_margin_m, self.t_push, p.kd_N_per_mm))
+        loop.feed(ESTIMATE, from_s=self.t_push)
 
         def ref(t):
             return lift(t) if t < p.lift_s else np.zeros(6)
 
-        def fm():
-            e = est.last
-            return None if e is None or t_now[0] < self.t_push else e.f_m
-
-        t_now = [0.0]
-        stop_ticks = [0]
-        clamp_ticks = [0]
-
-        def on_tick(session, sample, out):
-            t_now[0] = session.t_s
-            if est.last is not None and est.last.valid:
-                ctl.set_compliance(compliance_matrix(self._K(est.last.beta_rad)))
-                u = unit_vector(est.last.alpha_rad, est.last.beta_rad)
-                session.rec.log_contact(session.t_s, shell_r * u + [0, 0, 0], -est.last.force_norm_N * u)
-            near = (sample.rod_m < p.stop_margin_m) | (sample.rod_m > stroke - p.stop_margin_m)
-            pushing = session.t_s > self.t_push and sample.force_N > 0.5
-            clamp_ticks[0] = clamp_ticks[0] + 1 if (pushing and out.clamp_factor < 0.999) else 0
-            if clamp_ticks[0] >= 20:
-                raise RunAborted(f"the push exceeds the rig's stroke: K_d = {p.kd_N_per_mm:g} N/mm would move the "
-                                 f"platform outside the workspace ({sample.force_N:.1f} N on the sensor at "
-                                 f"t = {session.t_s:.2f} s); valves vented")
-            stop_ticks[0] = stop_ticks[0] + 1 if (pushing and near.any()) else 0
-            if stop_ticks[0] >= 10:
-                links = "".join("abcdef"[i] for i in np.flatnonzero(near))
-                raise RunAborted(f"the push exceeds the rig's stroke: link(s) {links} at an end stop "
-                                 f"for 0.1 s at t = {session.t_s:.2f} s ({sample.force_N:.1f} N on the sensor)")
-
-        s.on_tick = on_tick
-        s.f_m_source = fm
         n_settle = int(round((p.lift_s + p.settle_s - p.tare_s) / cp.period_s))
         s.rec.event(0.0, "lift to home")
-        s.run(n_settle, ref)
+        s.run(n_settle, ref, loop)
         est.start_tare()
         s.rec.event(s.t_s, "tare of the static load")
-        s.run(int(round(p.tare_s / cp.period_s)), ref)
+        s.run(int(round(p.tare_s / cp.period_s)), ref, loop)
         est.end_tare()
         s.rec.event(s.t_s, "tared: the estimate is the external force from here")
-        ctl.set_compliance(compliance_matrix(self._K(math.pi / 2)))
-        use_servo_compensation(ctx, p.servo_compensation, p.compensation_filter_s, self._cal.K_i)
-        plant = getattr(ctx.backend, "plant", None)
-        if plant is not None:   # on the simulator the finger is part of the plant; on a rig it is a person
-            plant.set_finger(FingerContact(alpha, beta, push_profile(p, self.t_push + (first.t_s or 0.0))))
+        loop.set_stiffness(law(math.pi / 2))
+        use_servo_compensation(loop, ctx, p.servo_compensation, p.compensation_filter_s, self._cal.K_i)
+        finger = pusher(ctx.backend)
+        if finger is not None:   # on the simulator the finger is part of the plant; on a rig it is a person
+            finger.set_finger(math.radians(p.alpha_deg), math.radians(p.beta_deg),
+                              push_profile(p, self.t_push + (first.t_s or 0.0)))
         s.rec.event(s.t_s, f"push at alpha = {p.alpha_deg:g} deg, beta = {p.beta_deg:g} deg")
         rest = self.total_ticks() - s.ticks
-        s.run(rest, ref)
+        s.run(rest, ref, loop)
 
     # -- analysis ---------------------------------------------------------------------
     def _data(self, reader):
@@ -228,13 +199,13 @@ class ComplianceDisplay(Experiment):
                    "stiffness_rule": p.stiffness_rule}
         c = self.file.checks
         checks = []
-        if p.kd_N_per_mm >= c["checked_from_kd_N_per_mm"]:
-            checks = [Check("alpha_err_deg", a_err, c["alpha_err_deg"]),
-                      Check("beta_err_deg", b_err, c["beta_err_deg"]),
-                      Check("force_rms_err_pct", f_err, c["force_rms_err_pct"]),
-                      Check("stiffness_err_pct", k_err, c["stiffness_err_pct"])]
+        if p.kd_N_per_mm >= c.checked_from_kd_N_per_mm:
+            checks = [Check("alpha_err_deg", a_err, c.alpha_err_deg),
+                      Check("beta_err_deg", b_err, c.beta_err_deg),
+                      Check("force_rms_err_pct", f_err, c.force_rms_err_pct),
+                      Check("stiffness_err_pct", k_err, c.stiffness_err_pct)]
         return metrics, checks
 
-    def figures(self, reader, out_dir: Path, others=()):
+    def figures(self, reader, out_dir: Path, others=(), label=None):
         from pncli.plotting.compliance import plot_fig10
         return plot_fig10(self._data(reader), self.p, self.t_push, Path(out_dir), reader.metadata.get("run", {}))

@@ -14,14 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
+from pncli.backends.base import require_pusher
 from pncli.compliance.frequency import r_model
-from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, compliance_matrix
+from pncli.compliance.loop import ComplianceLoop, SensorForce
+from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness
 from pncli.config.schema import param
 from pncli.errors import PncliError
 from pncli.experiments.base import Check, Experiment, LinkChecks
 from pncli.experiments.phases import (DisplayLawParams, lift_reference, require_identified_calibration, use_reference_model,
                                      use_servo_compensation)
-from pncli.plant.rig import FingerContact
 
 __all__ = ["ComplianceFrequency"]
 
@@ -61,8 +62,7 @@ class ComplianceFrequency(Experiment):
     Params = FreqParams
     uses_calibration = True
     Checks = ComplianceFrequencyChecks
-    serial_ok = False
-    serial_reason = "it pushes with the simulated finger (a person cannot push a multisine)"
+    needs_pushing = "it pushes with the simulated finger (a person cannot push a multisine)"
 
     def validate(self, ctx) -> None:
         p = self.p
@@ -111,28 +111,27 @@ class ComplianceFrequency(Experiment):
         first = s.first()
         lift = lift_reference(ctx.geometry.forward(first.rod_m).h, p.lift_s)
         ref = lambda t: lift(t) if t < p.lift_s else np.zeros(6)
-        s.run(int(round((p.lift_s + p.settle_s) / ctx.cp.period_s)), ref)
-        plant = getattr(ctx.backend, "plant", None)
-        if plant is None:
-            raise PncliError("compliance-frequency needs the simulated finger (a person cannot push a multisine)")
-        Kinv = compliance_matrix(self._K())
-        s.ctl.set_compliance(Kinv)
-        use_servo_compensation(ctx, p.servo_compensation, p.compensation_filter_s, ctx.calibration["K_i"])
+        finger = require_pusher(ctx.backend, self.name, self.needs_pushing)
+        # Fig. 6 with K fixed and no estimator: Eq. 11 is fed the finger's sensor reading
+        loop = ComplianceLoop(ctx.cp.period_s)
+        s.run(int(round((p.lift_s + p.settle_s) / ctx.cp.period_s)), ref, loop)
+        loop.set_stiffness(self._K())
+        use_servo_compensation(loop, ctx, p.servo_compensation, p.compensation_filter_s, ctx.calibration["K_i"])
         for a in p.axes:
             al, be = _DIRS[a]
             t0 = s.t_s
             s.rec.event(t0, f"multisine push along {a}")
-            plant.set_finger(FingerContact(math.radians(al), math.radians(be), self._push(t0)))
-            u = np.array([math.cos(math.radians(al)) * math.cos(math.radians(be)),
-                          math.sin(math.radians(al)) * math.cos(math.radians(be)), math.sin(math.radians(be))])
+            finger.set_finger(math.radians(al), math.radians(be), self._push(t0))
+            u = (math.cos(math.radians(al)) * math.cos(math.radians(be)),
+                 math.sin(math.radians(al)) * math.cos(math.radians(be)), math.sin(math.radians(be)))
             # the *true* force at the origin is for evaluation: Eq. 11 uses the sensor-free estimate
             # in the display; here R is measured as the paper defines it, with K fixed and the
             # force fed back from the finger's sensor reading (the rig's evaluation sensor).
-            s.f_m_source = lambda u=u: np.concatenate([s.sample.force_N * u, np.zeros(3)])
-            s.run(int(round(self._seg_s() / ctx.cp.period_s)), ref)
-            plant.set_finger(None)
-            s.f_m_source = None
-            s.run(200, ref)
+            loop.feed(SensorForce(u))
+            s.run(int(round(self._seg_s() / ctx.cp.period_s)), ref, loop)
+            finger.remove_finger()
+            loop.feed(None)
+            s.run(200, ref, loop)
 
     # -- analysis -----------------------------------------------------------------------
     def _measured(self, reader):
@@ -193,15 +192,15 @@ class ComplianceFrequency(Experiment):
                           "max_abs_err_db_in_band": float(np.max(np.abs(err_db[band])))}
             # Fig. 7's model is a claim about the rig: the measured |R| must follow it
             checks.append(Check(f"{a}.measured_vs_model_db", metrics[a]["max_abs_err_db_in_band"],
-                                self.file.checks["measured_vs_model_db"]))
+                                self.file.checks.measured_vs_model_db))
         spread = [np.max(np.abs(20 * np.log10((np.abs(model[a]) / K[i]) / (np.abs(model["x"]) / K[0]))))
                   for i, a in enumerate("xyz")]
         metrics["model_xyz_spread_db"] = float(max(spread))
         checks.append(Check("model_xyz_spread_db", metrics["model_xyz_spread_db"],
-                            self.file.checks["model_xyz_spread_db"]))
+                            self.file.checks.model_xyz_spread_db))
         return metrics, checks
 
-    def figures(self, reader, out_dir: Path, others=()):
+    def figures(self, reader, out_dir: Path, others=(), label=None):
         from pncli.plotting.style import legend_outside, measured_on, new_figure, save
         meas = self._measured(reader)
         f = np.logspace(-2, np.log10(5.0), 300)

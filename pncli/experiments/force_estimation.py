@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pncli.compliance.loop import ComplianceLoop
 from pncli.config.schema import param
 from pncli.errors import PncliError
 from pncli.estimation.calibration import LINKS, resolve_calibration
@@ -149,18 +150,18 @@ class ForceEstimation(Experiment):
         lift = lift_reference(h0, p.lift_s)
         cal = self._cal
         est = LinkForceEstimator(cal.K_i, cal.T2_s, cal.T1_s, ctx.cp.period_s, ctx.geometry)
-        s.estimator = est
+        loop = ComplianceLoop(ctx.cp.period_s, est)   # the estimate is recorded; position control (no Eq. 11)
         dt = ctx.cp.period_s
         s.rec.event(0.0, "lift to home")
         n_tare = int(round(T["tare"] / dt))
-        s.run(n_tare, lift)
+        s.run(n_tare, lift, loop)
         est.tare()
         s.rec.event(s.t_s, f"tare; I_mp = Eq. 17 K_i {cal.K_i:.4g} N/m, T_2 {cal.T2_s:.4g} s, T_1 {cal.T1_s:g} s "
                            f"({cal.source})")
         apply_link_force(ctx, LINKS.index(p.link), self.force_profile(), first.t_s,
                          f"push {p.push_peak_N:g} N at t = {T['push']:g} s, "
                          f"sine {p.sine_amp_N:g} N {p.sine_freq_hz:g} Hz at t = {T['sine']:g} s")
-        s.run(self.total_ticks() - n_tare, lambda t: np.zeros(6))
+        s.run(self.total_ticks() - n_tare, lambda t: np.zeros(6), loop)
         apply_link_force(ctx, LINKS.index(p.link), lambda t: 0.0, 0.0, "load off")
 
     # -- analysis (record only) ------------------------------------------------------------
@@ -204,11 +205,11 @@ class ForceEstimation(Experiment):
                                                / np.max(np.abs(sensor)) * 100)
         metrics["lag_ms"] = 1e3 * cross_correlation_lag(sensor, estimate, float(np.median(np.diff(t_all))))
         lim = self.file.checks
-        checks = [Check(f"{n}.rms_err_pct_of_peak", s["rms_err_pct_of_peak"], lim["rms_err_pct_of_peak"])
+        checks = [Check(f"{n}.rms_err_pct_of_peak", s["rms_err_pct_of_peak"], lim.rms_err_pct_of_peak)
                   for n, s in segs.items()]
         return metrics, checks
 
-    def figures(self, reader, out_dir: Path):
+    def figures(self, reader, out_dir: Path, others=(), label=None):
         from pncli.plotting.fig9 import plot_fig9b
         return [plot_fig9b(self.segments(reader), Path(out_dir), reader.metadata.get("run", {}),
                            reader.metadata.get("calibration", {}), self.p.link)]

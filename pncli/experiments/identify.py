@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pncli.backends.base import pusher
 from pncli.config.schema import param
 from pncli.errors import PncliError
 from pncli.estimation.calibration import LINKS, controller_fingerprint, geometry_fingerprint, rig_fingerprint
@@ -47,15 +48,16 @@ def check_link(link: str) -> int:
 def apply_link_force(ctx, link_index: int, force, t0_s: float, description: str) -> None:
     """Have the rig apply ``force(t)`` (N, compressive, session time) along one link.
 
-    On the simulator the rig applies it; on hardware the schedule goes to ``/events``
-    for the external exciter (pncli has no exciter interface).
+    On the simulator the rig applies it (:class:`~pncli.backends.base.PushCapable`); on
+    hardware the schedule goes to ``/events`` for the external exciter (pncli has no exciter
+    interface).
     """
-    plant = getattr(ctx.backend, "plant", None)
+    rig = pusher(ctx.backend)
     ctx.session.rec.event(ctx.session.t_s, f"link {LINKS[link_index]}: {description}")
-    if plant is None or not hasattr(plant, "set_link_force"):
+    if rig is None:
         return
     e = np.eye(6)[link_index]
-    plant.set_link_force(lambda t: e * float(force(t - t0_s)))
+    rig.set_link_force(lambda t: e * float(force(t - t0_s)))
 
 
 @dataclass(frozen=True)
@@ -256,15 +258,15 @@ class Identify(Experiment):
         }
         lim = self.file.checks
         checks = [
-            Check("K_i_fit_vs_model_pct", m["K_i_fit_vs_model_pct"], lim["fit_vs_model_pct"]),
-            Check("T2_fit_vs_model_pct", m["T2_fit_vs_model_pct"], lim["fit_vs_model_pct"]),
-            Check("K_i_model_vs_paper_pct", m["K_i_model_vs_paper_pct"], lim["model_vs_paper_pct"]),
-            Check("T2_model_vs_paper_pct", m["T2_model_vs_paper_pct"], lim["model_vs_paper_pct"]),
-            Check("coherence_min", m["coherence_min"], lim["coherence_min"], ">"),
+            Check("K_i_fit_vs_model_pct", m["K_i_fit_vs_model_pct"], lim.fit_vs_model_pct),
+            Check("T2_fit_vs_model_pct", m["T2_fit_vs_model_pct"], lim.fit_vs_model_pct),
+            Check("K_i_model_vs_paper_pct", m["K_i_model_vs_paper_pct"], lim.model_vs_paper_pct),
+            Check("T2_model_vs_paper_pct", m["T2_model_vs_paper_pct"], lim.model_vs_paper_pct),
+            Check("coherence_min", m["coherence_min"], lim.coherence_min, ">"),
         ]
         return m, checks
 
-    def figures(self, reader, out_dir: Path):
+    def figures(self, reader, out_dir: Path, others=(), label=None):
         from pncli.plotting.fig9 import plot_fig9a
         r = self.identify(reader)
         return [plot_fig9a(r, Path(out_dir), reader.metadata.get("run", {}), self.p)]

@@ -11,7 +11,7 @@ its record whole) but, by default (limit 0), fails it: the rig was vented meanwh
 
 from __future__ import annotations
 
-from pncli.experiments.base import Check
+from pncli.experiments.base import Check, LinkChecks
 
 __all__ = ["LINK_CHECKS", "link_checks"]
 
@@ -27,6 +27,6 @@ LINK_CHECKS = (
 )
 
 
-def link_checks(link: dict, thresholds: dict) -> list[Check]:
-    """The link checks of a run from its link metrics and the experiment file's ``[checks]``."""
-    return [Check(name, float(link[key]), float(thresholds[tkey]), "<=") for name, key, tkey in LINK_CHECKS]
+def link_checks(link: dict, thresholds: LinkChecks) -> list[Check]:
+    """The link checks of a run from its link metrics and the experiment file's typed ``[checks]``."""
+    return [Check(name, float(link[key]), float(getattr(thresholds, tkey)), "<=") for name, key, tkey in LINK_CHECKS]

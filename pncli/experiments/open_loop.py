@@ -60,7 +60,7 @@ class OpenLoop(Experiment):
         return {"rod_max_m": float(rods.max()), "rod_min_m": float(rods.min()),
                 "pressure_max_Pa": float(pr.max())}, []
 
-    def figures(self, reader, out_dir: Path):
+    def figures(self, reader, out_dir: Path, others=(), label=None):
         from pncli.plotting.style import legend_outside, new_figure, save
         s = reader.table("/sensors")
         t = s["t_s"].to_numpy()

@@ -54,18 +54,18 @@ def require_identified_calibration(ctx, gamma: float, where) -> None:
                          "simulator; or set servo_compensation = 0 (the paper's Eq. 11)")
 
 
-def use_servo_compensation(ctx, gamma: float, T_f_s: float, K_imp_N_per_m: float) -> None:
-    """Give the controller the display's servo-compliance compensation (``γ = 0``: none).
+def use_servo_compensation(loop, ctx, gamma: float, T_f_s: float, K_imp_N_per_m: float) -> None:
+    """Give the compliance block ``loop`` the display's servo-compliance compensation (``γ = 0``: none).
 
     ``τ`` from the calibration's ``K_imp``, the geometry's ``JᵀJ`` at home and the controller's
     ``C1`` (:mod:`pncli.compliance.servo`); the rig's truth is never read.
     """
     if gamma <= 0:
-        ctx.session.ctl.set_compensation(None)
+        loop.set_compensation(None)
         return
     tau = servo_compliance_rate(K_imp_N_per_m, np.diag(ctx.geometry.jtj())[:3],
                                 np.asarray(ctx.cp.wn_rad_per_s[:3]), np.asarray(ctx.cp.zeta[:3]))
-    ctx.session.ctl.set_compensation(compensation_tf(gamma, tau, T_f_s))
+    loop.set_compensation(compensation_tf(gamma, tau, T_f_s))
 
 
 def lift_reference(h0: np.ndarray, lift_s: float):

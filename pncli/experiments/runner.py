@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from pncli import __version__
-from pncli.backends.base import SAFE_DUTIES, LinkLost
+from pncli.backends.base import SAFE_DUTIES, LinkLost, can_push
 from pncli.config.presets import resolve_rig
 from pncli.control.params import ControllerParams, load_controller
 from pncli.control.position import PositionController
@@ -130,6 +130,17 @@ def _open_viewer(opts: RunOptions, rig, geometry, name: str):
         raise PncliError(f"live view: {' '.join(str(exc).split())}") from None
 
 
+def _backend_class(name: str) -> type:
+    """The class of backend ``name`` (``sim``, ``serial``), to ask what it can do before one exists."""
+    if name == "sim":
+        from pncli.backends.sim import SimBackend
+        return SimBackend
+    if name == "serial":
+        from pncli.backends.serial.host import SerialBackend
+        return SerialBackend
+    raise PncliError(f"unknown backend {name!r}; allowed: sim, serial")
+
+
 def _make_backend(opts: RunOptions, rig):
     if opts.backend == "sim":
         from pncli.backends.sim import SimBackend
@@ -209,7 +220,7 @@ def prepare_run(exp_cls, opts: RunOptions, check_out: bool = True) -> PreparedRu
     if check_out and opts.out is not None:
         check_output_dir(opts.out, "--out", force=opts.force)
     cfg_path = Path(opts.config) if opts.config else experiments_dir() / f"{exp_cls.name}.toml"
-    efile = load_experiment_file(cfg_path, exp_cls.Params, opts.overrides, getattr(exp_cls, "Checks", None))
+    efile = load_experiment_file(cfg_path, exp_cls.Params, opts.overrides, exp_cls.Checks)
     choice = resolve_rig(opts.rig)
     rig_path = choice.rig
     rig = load_rig(rig_path)
@@ -232,10 +243,9 @@ def prepare_run(exp_cls, opts: RunOptions, check_out: bool = True) -> PreparedRu
     if cal_path is not None and exp.uses_calibration and "calibration.toml" not in attachments:
         attachments["calibration.toml"] = read_input_text(cal_path, "the preset's calibration")
     exp.validate(ctx)   # bad input stops here: nothing created yet
-    if opts.backend == "serial" and not getattr(exp_cls, "serial_ok", True):
-        raise PncliError(f"{exp_cls.name} runs on the simulated rig only (--backend sim): "
-                         f"{getattr(exp_cls, 'serial_reason', 'it needs the simulator')}")
-    total = exp.total_ticks() if hasattr(exp, "total_ticks") else 0
+    if exp_cls.needs_pushing and not can_push(_backend_class(opts.backend)):
+        raise PncliError(f"{exp_cls.name} runs on the simulated rig only (--backend sim): {exp_cls.needs_pushing}")
+    total = exp.total_ticks()
     max_ticks = int(round(MAX_RUN_S / cp.period_s))
     if total > max_ticks:
         raise PncliError(f"{exp_cls.name}: the run would last {total * cp.period_s:.4g} s of device time; "
@@ -317,7 +327,7 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
                 "start_utc": started.isoformat(timespec="seconds"), "experiment_file": str(cfg_path),
                 "rig_file": str(prep.rig_path), **provenance()},
         "experiment": {"name": exp_cls.name, "parameters": dataclasses.asdict(efile.params),
-                       "reference": efile.reference, "checks": efile.checks},
+                       "reference": efile.reference, "checks": dataclasses.asdict(efile.checks)},
         "rig": rig.to_dict(),
         "rig_sources": rig.sources(),
         "controller": dataclasses.asdict(cp),
@@ -359,7 +369,7 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
     controller = PositionController(cp, geometry)
     status, reason = "completed", ""
     wall0 = time.perf_counter()
-    total = exp.total_ticks() if hasattr(exp, "total_ticks") else 0
+    total = exp.total_ticks()
     bar = progress_factory(total) if (progress_factory and opts.progress) else None
     try:
         session = Session(backend, controller, rec, progress=bar.update if bar else None,
@@ -428,7 +438,7 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
     except Exception as exc:  # noqa: BLE001
         if status == "completed":
             status, reason = "aborted", f"analysis failed: {type(exc).__name__}: {exc}"
-    link = backend.link_metrics() if hasattr(backend, "link_metrics") else None
+    link = backend.link_metrics()
     if link is not None and status == "completed":   # the link's metrics are summary["link"]
         checks = list(checks) + link_checks(link, efile.checks)
     summary = {
@@ -456,11 +466,12 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
                 "no identified calibration: the link impedance is Eq. 17 fitted to Eq. 4 of the controller, "
                 "which is right only if the rig is the controller's nominal model; run `pncli identify --save "
                 "cal.toml` and pass --calibration cal.toml")
-    if hasattr(backend, "timing"):
-        try:
-            summary["timing"] = backend.timing()
-        except Exception:  # noqa: BLE001
-            pass
+    try:
+        timing = backend.timing()
+    except Exception:  # noqa: BLE001
+        timing = None
+    if timing is not None:
+        summary["timing"] = timing
     if link is not None:
         summary["link"] = link
         summary["device_events"] = ctx.session.device_events if ctx.session else []

@@ -2,10 +2,14 @@
 
 :class:`Session` is what an experiment's ``execute`` drives: ``session.run(n, ref)``
 advances ``n`` ticks with the reference ``ref(t) -> H_r``.  Each tick it takes one
-sample, steps the controller (and the estimator, when the experiment installed one),
-sends the duties, and records sensors, command, controller internals and, on the
-simulator, the ground truth on its own topics, all in one recorder call (the
-session's :meth:`~pncli.recorder.Recorder.tick_writer`).
+sample, steps the controller, sends the duties, and records sensors, command,
+controller internals and, on the simulator, the ground truth on its own topics, all in
+one recorder call (the session's :meth:`~pncli.recorder.Recorder.tick_writer`).
+
+``session.run(n, ref, loop)`` steps the compliance block of Fig. 6
+(:class:`~pncli.compliance.loop.ComplianceLoop`: the force estimator, K(β), Eq. 11)
+around the controller, in :meth:`Session._compliance_tick`, and records its estimate on
+``/estimate`` and its contact estimate on ``/contact``.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from typing import Callable
 import numpy as np
 
 from pncli.backends.base import Backend, SensorSample
+from pncli.compliance.loop import ComplianceLoop, LoopOutput
 from pncli.control.position import PositionController
 from pncli.errors import RecordWriteFailed, RunAborted
 
@@ -80,9 +85,6 @@ class Session:
         self.seq0: int | None = None
         self.exchanges = 0            # samples answered (fewer than ticks if frames were lost)
         self.device_events: list[str] = []   # what the backend reported (arming, trips, reconnections)
-        self.estimator = None         # object with .step(sample, out) -> dict for /estimate
-        self.f_m_source = None        # callable() -> f_m for Eq. 11, or None
-        self.on_tick: Callable | None = None
         #: A live view (:class:`pncli.recorder.live.LiveView`) fed every tick, or None.
         self.viewer = None
         self.wall_control_s = 0.0
@@ -126,8 +128,12 @@ class Session:
         while self.sample.seq < end:
             yield self.sample
 
-    def run(self, n_ticks: int, ref: Callable[[float], np.ndarray]) -> None:
-        """Advance ``n_ticks`` device ticks with ``H_r = ref(t)`` (t since the session start, s)."""
+    def run(self, n_ticks: int, ref: Callable[[float], np.ndarray], loop: ComplianceLoop | None = None) -> None:
+        """Advance ``n_ticks`` device ticks with ``H_r = ref(t)`` (t since the session start, s).
+
+        ``loop``: the compliance block stepped around the controller (:meth:`_compliance_tick`);
+        None: position control, ``H_d = H_r``.
+        """
         for s in self._ticks(n_ticks):
             t = s.t_s - self.t0_s
             if not np.all(np.isfinite(s.rod_m)) or not np.all(np.isfinite(s.pressure_Pa)):
@@ -136,19 +142,37 @@ class Session:
                 raise RunAborted(f"rod reading outside the stroke at t = {t:.2f} s: valves vented")
             c0 = time.perf_counter()
             h_ref = ref(t)
-            f_m = self.f_m_source() if self.f_m_source is not None else None
-            out = self.ctl.step(s, h_ref, f_m)
-            applied = self.backend.send_action(out.duties)
-            est = self.estimator.step(s, out) if self.estimator is not None else None
+            if loop is None:
+                out = self.ctl.step(s, h_ref)
+                applied = self.backend.send_action(out.duties)
+                est = None
+            else:
+                out, applied, est = self._compliance_tick(loop, s, t, h_ref)
             self.wall_control_s += time.perf_counter() - c0
             truth = self._log_tick(s, t, applied, h_ref, out)
-            if est is not None:
-                self.rec.log("/estimate", t, **est)
+            record = None if est is None else est.record
+            if record is not None:
+                self.rec.log("/estimate", t, **record)
             if self.viewer is not None:
-                self.viewer.tick(t, s, applied, h_ref, out, est, truth)
-            if self.on_tick is not None:
-                self.on_tick(self, s, out)
+                self.viewer.tick(t, s, applied, h_ref, out, record, truth)
+            if est is not None and est.contact is not None:
+                self.rec.log_contact(t, *est.contact)
+            if loop is not None:
+                loop.check(t, s, out)   # the display's stroke guard, once the tick is recorded
             self._advance()
+
+    def _compliance_tick(self, loop: ComplianceLoop, s: SensorSample, t: float, h_ref: np.ndarray):
+        """One tick of Fig. 6, top to bottom: Eq. 11 -> the Fig. 3 controller -> the device -> the estimate.
+
+        ``F_m`` in Eq. 11 is the loop's force feed; the estimator's reaches it one tick late
+        unless the loop was built with ``ForceTiming.SAME_TICK`` (:mod:`pncli.compliance.loop`).
+        Returns the controller's output, the applied command and the loop's output (or None).
+        """
+        h_d = loop.reference(t, s, h_ref)              # Eq. 11: H_d = H_r - K^-1 F_m (+ gamma C_s F_m)
+        out = self.ctl.step(s, h_d)                     # Fig. 3: H_d -> duties (stroke clamp, Eq. 1-2)
+        applied = self.backend.send_action(out.duties)
+        est: LoopOutput | None = loop.observe(t, s, out)   # Eq. 3, 5, 7, 8; K(beta) for the next tick
+        return out, applied, est
 
     def run_duties(self, n_ticks: int, duties: Callable[[float], np.ndarray]) -> None:
         """Open loop: advance ``n_ticks`` device ticks applying ``duties(t)`` (no controller)."""

@@ -144,9 +144,9 @@ class StepResponse(Experiment):
             cross = float(exc.max())
             metrics[a] = {"rms_dev_pct": rms, "steady_state_err_pct": sse, "max_cross_coupling_pct": cross,
                           "step": float(amp), "unit": "m" if i < 3 else "rad"}
-            checks.append(Check(f"{a}.rms_dev_pct", rms, lim["rms_dev_pct"]))
-            checks.append(Check(f"{a}.steady_state_err_pct", sse, lim["steady_state_err_pct"]))
-            checks.append(Check(f"{a}.max_cross_coupling_pct", cross, lim["max_cross_coupling_pct"]))
+            checks.append(Check(f"{a}.rms_dev_pct", rms, lim.rms_dev_pct))
+            checks.append(Check(f"{a}.steady_state_err_pct", sse, lim.steady_state_err_pct))
+            checks.append(Check(f"{a}.max_cross_coupling_pct", cross, lim.max_cross_coupling_pct))
         return metrics, checks
 
     def figures(self, reader, out_dir: Path, others=(), label=None):
