@@ -242,9 +242,9 @@ def prepare_run(exp_cls, opts: RunOptions, check_out: bool = True) -> PreparedRu
     exp = exp_cls(efile)
     if cal_path is not None and exp.uses_calibration and "calibration.toml" not in attachments:
         attachments["calibration.toml"] = read_input_text(cal_path, "the preset's calibration")
-    exp.validate(ctx)   # bad input stops here: nothing created yet
     if exp_cls.needs_pushing and not can_push(_backend_class(opts.backend)):
         raise PncliError(f"{exp_cls.name} runs on the simulated rig only (--backend sim): {exp_cls.needs_pushing}")
+    exp.validate(ctx)   # bad input stops here: nothing created yet
     total = exp.total_ticks()
     max_ticks = int(round(MAX_RUN_S / cp.period_s))
     if total > max_ticks:

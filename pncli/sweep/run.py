@@ -214,7 +214,7 @@ def _figure(table: pd.DataFrame, names, out: Path, experiment: str):
     from pncli.experiments.registry import get_experiment
     from pncli.plotting.style import new_figure, save
     cols = _metric_columns(table, names)
-    wanted = getattr(get_experiment(experiment), "sweep_metrics", None)
+    wanted = get_experiment(experiment).sweep_metrics
     if wanted:
         cols = [c for c in wanted if c in cols]
     if not cols:
