@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +38,6 @@ def experiments_dir() -> Path:
     They are package data, so an installed pncli finds them from any folder; the
     clone's top-level ``experiments/`` is a symbolic link to this folder (one copy).
     """
-    from importlib import resources
     return Path(str(resources.files("pncli") / "data" / "experiments"))
 
 

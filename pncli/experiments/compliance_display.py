@@ -25,6 +25,7 @@ from pncli.compliance.loop import ESTIMATE, ComplianceLoop, StiffnessLaw, Stroke
 from pncli.compliance.stiffness import STIFFNESS_RULES
 from pncli.config.schema import param
 from pncli.errors import PncliError
+from pncli.estimation.calibration import resolve_calibration
 from pncli.estimation.link_force import Eq17Filter
 from pncli.experiments.base import Check, Experiment, LinkChecks
 from pncli.experiments.phases import (DisplayLawParams, lift_reference, require_identified_calibration, use_reference_model,
@@ -95,7 +96,6 @@ class ComplianceDisplay(Experiment):
 
     def validate(self, ctx) -> None:
         p = self.p
-        from pncli.estimation.calibration import resolve_calibration
         self._cal = resolve_calibration(ctx.calibration_path, ctx.geometry, ctx.cp)
         ctx.calibration = self._cal.to_dict()
         use_reference_model(ctx, p.wn_rad_per_s, p.zeta, self.file.path)
