@@ -169,7 +169,8 @@ def test_checks_are_typed_one_default_in_the_file(tmp_path):
         for f in dataclasses.fields(cls.Checks):   # the value lives in the file only
             assert f.default is dataclasses.MISSING, (name, f.name)
         ef = load_experiment_file(experiments_dir() / f"{name}.toml", cls.Params, {}, cls.Checks)
-        assert set(ef.checks) == {f.name for f in dataclasses.fields(cls.Checks)}
+        assert isinstance(ef.checks, cls.Checks)   # typed: attributes, a typo in the code is an error too
+        assert set(dataclasses.asdict(ef.checks)) == {f.name for f in dataclasses.fields(cls.Checks)}
     cls = get_experiment("step-response")
     text = (experiments_dir() / "step-response.toml").read_text()
     (tmp_path / "typo.toml").write_text(text.replace("rms_dev_pct = 5.0", "rms_dev_pc = 5.0"))

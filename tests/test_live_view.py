@@ -54,8 +54,7 @@ def test_live_view_streams_during_the_run_the_replays_entities(tmp_path):
     rec.event_listeners.append(view.event)
     def tick_done(n):  # the wall clock advances 10 ms a tick (real time)
         now[0] += 0.01 * n
-    session = Session(backend, PositionController(cp, g), rec, progress=tick_done)
-    session.viewer = view
+    session = Session(backend, PositionController(cp, g), rec, progress=tick_done, viewer=view)
     with backend:
         session.first()
         rec.event(0.0, "start")

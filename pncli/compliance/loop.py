@@ -40,7 +40,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -50,7 +50,7 @@ from pncli.control.blocks import DiagonalBlock
 from pncli.control.position import DISCRETISATION
 from pncli.errors import RunAborted
 
-__all__ = ["ForceTiming", "ESTIMATE", "SensorForce", "StiffnessLaw", "StrokeGuard", "LoopOutput", "ServoSignals",
+__all__ = ["ForceTiming", "Estimator", "ESTIMATE", "SensorForce", "StiffnessLaw", "StrokeGuard", "LoopOutput", "ServoSignals",
            "ComplianceLoop"]
 
 
@@ -59,6 +59,15 @@ class ForceTiming(enum.Enum):
 
     ONE_TICK_LATE = "one-tick-late"
     SAME_TICK = "same-tick"
+
+
+class Estimator(Protocol):
+    """What the block steps as its estimator (:class:`~pncli.compliance.contact.ContactEstimator`,
+    :class:`~pncli.estimation.link_force.LinkForceEstimator`)."""
+
+    def step(self, sample, servo) -> dict:
+        """The ``/estimate`` fields of one tick (``f_m`` among them, Eq. 5) from the sample and the
+        servo's ``sL_d``, ``sL`` and pose (the controller's output or :class:`ServoSignals`)."""
 
 
 #: The force feed "the estimator's f_m" (:meth:`ComplianceLoop.feed`).
@@ -153,10 +162,11 @@ class ComplianceLoop:
     ----------
     period_s : float
         Control period, s (the compensation's discretisation).
-    estimator : object or None
+    estimator : Estimator or None
         ``step(sample, servo) -> dict`` of the ``/estimate`` fields, with ``servo`` the
-        controller's output or :class:`ServoSignals`; a contact estimator also has ``last``
-        (a :class:`~pncli.compliance.contact.ContactEstimate`).  None: no estimate.
+        controller's output or :class:`ServoSignals`; a
+        :class:`~pncli.compliance.contact.ContactEstimator` also gives the contact (α, β) that
+        K(β) and ``/contact`` use.  None: no estimate.
     timing : ForceTiming
         When the estimate reaches Eq. 11 (default one tick late, as every experiment runs).
     stiffness : StiffnessLaw or None
@@ -167,7 +177,7 @@ class ComplianceLoop:
         Checked after each tick is recorded (:meth:`check`).
     """
 
-    def __init__(self, period_s: float, estimator=None, timing: ForceTiming = ForceTiming.ONE_TICK_LATE,
+    def __init__(self, period_s: float, estimator: Estimator | None = None, timing: ForceTiming = ForceTiming.ONE_TICK_LATE,
                  stiffness: StiffnessLaw | None = None, shell_radius_m: float | None = None,
                  guard: StrokeGuard | None = None):
         self.period_s = float(period_s)

@@ -373,9 +373,8 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
     bar = progress_factory(total) if (progress_factory and opts.progress) else None
     try:
         session = Session(backend, controller, rec, progress=bar.update if bar else None,
-                          stroke_m=rig.cylinder.stroke_m)
+                          stroke_m=rig.cylinder.stroke_m, viewer=viewer)
         ctx.session = session
-        session.viewer = viewer
         try:
             exp.setup(ctx)
             exp.execute(ctx)

@@ -70,10 +70,12 @@ class Session:
         Called with the number of ticks done after each tick.
     stroke_guard_m : float
         Abort (valves vented) if any measured rod goes beyond the stroke by more than this.
+    viewer : LiveView or None
+        A live view (:class:`pncli.recorder.live.LiveView`) fed every tick.
     """
 
     def __init__(self, backend: Backend, controller: PositionController, recorder, progress=None,
-                 stroke_m: float = 0.015, stroke_guard_m: float = 2e-3):
+                 stroke_m: float = 0.015, stroke_guard_m: float = 2e-3, viewer=None):
         self.backend = backend
         self.ctl = controller
         self.rec = recorder
@@ -86,7 +88,7 @@ class Session:
         self.exchanges = 0            # samples answered (fewer than ticks if frames were lost)
         self.device_events: list[str] = []   # what the backend reported (arming, trips, reconnections)
         #: A live view (:class:`pncli.recorder.live.LiveView`) fed every tick, or None.
-        self.viewer = None
+        self.viewer = viewer
         self.wall_control_s = 0.0
         self._log = recorder.tick_writer(_TICK)
 
