@@ -1,14 +1,14 @@
 """The display's servo-compliance compensation (pncli.compliance.servo): model and controller."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from pncli.compliance.frequency import eq17, r_model
 from pncli.compliance.servo import (compensation_tf, r_with_compensation, reference_lag_s, reference_lead_tf,
                                    servo_compliance_rate, tracking_lag_s)
-from pncli.control.params import load_controller
-from pncli.control.position import PositionController
-from pncli.plant.rig import SimulatedRig
+from pncli.compliance.loop import ComplianceLoop, SensorForce
 
 IMP = (626.0, 0.0416, 0.005)   # an identified Eq. 17 (K_i N/m, T_2 s, T_1 s)
 
@@ -34,20 +34,29 @@ def test_compensation_removes_its_fraction_of_the_servo_compliance_at_low_freque
     assert np.allclose(np.abs(R[0]), K, rtol=1e-3)   # the static gain stays K
 
 
-def test_controller_adds_gamma_tau_times_the_force_rate(rig):
-    cp = load_controller()
-    ctl = PositionController(cp, SimulatedRig(rig, seed=0).geometry)
-    Kinv = np.diag([1 / 2720.0, 1 / 2720.0, 1 / 10880.0, 0, 0, 0])
-    ctl.set_compliance(Kinv)
+def _ramp_through(loop, u, rate_N_per_s, ticks=200):
+    """Feed the block a sensor force ``rate t`` along ``u`` for ``ticks`` periods; the last ``H_d``."""
+    loop.feed(SensorForce(tuple(u)))
+    for k in range(ticks):                    # 2 s of a force ramp: the filters settled
+        h_d = loop.reference(k * loop.period_s, SimpleNamespace(force_N=rate_N_per_s * k * loop.period_s),
+                             np.zeros(6))
+    return h_d, rate_N_per_s * (ticks - 1) * loop.period_s * np.asarray(u)
+
+
+U = np.array([5.0, -3.0, 2.0]) / np.linalg.norm([5.0, -3.0, 2.0])
+KINV = np.diag([1 / 2720.0, 1 / 2720.0, 1 / 10880.0])
+
+
+def test_compliance_block_adds_gamma_tau_times_the_force_rate():
+    loop = ComplianceLoop(0.01)
+    loop.set_stiffness([2720.0, 2720.0, 10880.0])
     tau = np.array([4e-4, 5e-4, 1e-4])
-    ctl.set_compensation(compensation_tf(0.8, tau, 0.1))
-    rate = np.array([5.0, -3.0, 2.0, 0.0, 0.0, 0.0])    # N/s
-    for k in range(200):                                 # 2 s of a force ramp: filter settled
-        f = rate * k * cp.period_s
-        h_d = ctl.compliance_step(np.zeros(6), f)
-    assert np.allclose(h_d[:3] + Kinv[:3, :3] @ f[:3], 0.8 * tau * rate[:3], rtol=1e-3)
-    ctl.set_compensation(None)
-    assert np.allclose(ctl.compliance_step(np.zeros(6), f), -Kinv @ f)   # the paper's Eq. 11
+    loop.set_compensation(compensation_tf(0.8, tau, 0.1))
+    h_d, f = _ramp_through(loop, U, 6.0)
+    assert np.allclose(h_d[:3] + KINV @ f, 0.8 * tau * 6.0 * U, rtol=1e-3)
+    loop.set_compensation(None)
+    h_d, f = _ramp_through(loop, U, 6.0)
+    assert np.allclose(h_d[:3], -KINV @ f)   # the paper's Eq. 11
 
 
 def _display_compliance_slope(gamma, rho, T_d_s, K=2720.0):
@@ -73,18 +82,13 @@ def test_gamma_and_rho_one_cancel_the_displayed_compliance_to_first_order(T_d_s)
     assert abs(_display_compliance_slope(1.0, 1.0, T_d_s, K)) < 0.02 * tau
 
 
-def test_controller_leads_the_displacement_by_rho_T_r_plus_T_d(rig):
-    cp = load_controller()
-    ctl = PositionController(cp, SimulatedRig(rig, seed=0).geometry)
-    Kinv = np.diag([1 / 2720.0, 1 / 2720.0, 1 / 10880.0, 0, 0, 0])
-    ctl.set_compliance(Kinv)
+def test_compliance_block_leads_the_displacement_by_rho_T_r_plus_T_d():
+    loop = ComplianceLoop(0.01)
+    loop.set_stiffness([2720.0, 2720.0, 10880.0])
     T_r, T_d = np.full(3, 0.25), np.array([0.028, 0.03, 0.032])
-    ctl.set_compensation(None, reference_lead_tf(1.0, T_r, 0.1, T_d))
-    rate = np.array([5.0, -3.0, 2.0, 0.0, 0.0, 0.0])    # N/s
-    for k in range(200):
-        f = rate * k * cp.period_s
-        h_d = ctl.compliance_step(np.zeros(6), f)
-    assert np.allclose(h_d[:3] + Kinv[:3, :3] @ f[:3], -(T_r + T_d) * (Kinv[:3, :3] @ rate[:3]), rtol=1e-3)
+    loop.set_compensation(None, reference_lead_tf(1.0, T_r, 0.1, T_d))
+    h_d, f = _ramp_through(loop, U, 6.0)
+    assert np.allclose(h_d[:3] + KINV @ f, -(T_r + T_d) * (KINV @ (6.0 * U)), rtol=1e-3)
 
 
 def test_tracking_lag_recovers_a_known_delay():

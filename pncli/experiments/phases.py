@@ -60,9 +60,9 @@ def require_identified_calibration(ctx, gamma: float, where) -> None:
                          "simulator; or set servo_compensation = 0 (the paper's Eq. 11)")
 
 
-def use_servo_compensation(ctx, gamma: float, T_f_s: float, K_imp_N_per_m: float, rho: float = 0.0,
+def use_servo_compensation(loop, ctx, gamma: float, T_f_s: float, K_imp_N_per_m: float, rho: float = 0.0,
                            T_d_s=(0.0, 0.0, 0.0)) -> None:
-    """Give the controller the display's compensation (``γ = ρ = 0``: none, the paper's Eq. 11).
+    """Give the compliance block ``loop`` the display's compensation (``γ = ρ = 0``: none, the paper's Eq. 11).
 
     ``γ C_s``: ``τ`` from the calibration's ``K_imp``, the geometry's ``JᵀJ`` at home and the
     controller's ``C1``; ``ρ C_r``: ``T_r`` from the reference model and the servo's measured lag
@@ -75,7 +75,7 @@ def use_servo_compensation(ctx, gamma: float, T_f_s: float, K_imp_N_per_m: float
         comp = compensation_tf(gamma, servo_compliance_rate(K_imp_N_per_m, np.diag(ctx.geometry.jtj())[:3],
                                                             wn, zeta), T_f_s)
     lead = reference_lead_tf(rho, reference_lag_s(wn, zeta), T_f_s, np.asarray(T_d_s, float)) if rho > 0 else None
-    ctx.session.ctl.set_compensation(comp, lead)
+    loop.set_compensation(comp, lead)
 
 
 def lift_reference(h0: np.ndarray, lift_s: float):
