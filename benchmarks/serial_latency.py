@@ -41,8 +41,8 @@ import numpy as np  # noqa: E402
 
 from pncli.backends.base import LinkLost  # noqa: E402
 from pncli.backends.serial import SerialBackend  # noqa: E402
-from pncli.backends.serial.messages import DeviceState, FaultFlag  # noqa: E402
-from pncli.backends.serial.rt import request_realtime  # noqa: E402
+from pncli.protocol.messages import DeviceState, FaultFlag  # noqa: E402
+from pncli.protocol.rt import request_realtime  # noqa: E402
 
 __all__ = ["run", "main"]
 

@@ -3,14 +3,14 @@
 RTF = simulated seconds per wall-clock second of :meth:`SimulatedRig.step` (the full
 44-state model of a rig preset, ``--rig``, default ``paper``), JIT compile time excluded
 (warm-up run first).  The duty sequence is that of a closed-loop run (lift from rest, an x step and
-a roll step; :func:`pncli.plant.reference.closed_loop_duties`) replayed open loop; a
+a roll step; ``tests/plant_reference.py:closed_loop_duties``) replayed open loop; a
 pseudo-random sequence (a new duty on every valve every period: more valve edges, so
 more integration segments) is timed too.
 
 Also reported: the same replay with the sensors and the ground truth read every tick
 (what ``pncli run`` costs on the plant side); the former fixed-step RK4 integrator on
 the same replay; the wall-time ratio against the tight-tolerance reference integrator
-(:mod:`pncli.plant.reference`) on the first 2 s and the pose error against it (on the
+(``tests/plant_reference.py``) on the first 2 s and the pose error against it (on the
 ``light`` preset, whose open-loop replay is well conditioned: on ``paper`` the replay drifts
 and the difference measures that, docs/simulator-performance.md); the
 right-hand side run by CPython (``NUMBA_DISABLE_JIT=1``, subprocess) against numba;
@@ -43,8 +43,11 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pncli.plant.params import load_rig  # noqa: E402
-from pncli.plant.reference import closed_loop_duties, integrate_reference, pose_errors, simulate_fast  # noqa: E402
 from pncli.plant.rig import SimulatedRig  # noqa: E402
+
+# The reference integrator is a test harness (tests/plant_reference.py), shared with the tests.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from plant_reference import closed_loop_duties, integrate_reference, pose_errors, simulate_fast  # noqa: E402
 
 __all__ = ["time_replay", "measure", "main"]
 
@@ -212,7 +215,7 @@ def _open_loop_duties(T: float) -> np.ndarray:
 
 def accuracy_table() -> str:
     """Markdown table: pose error of each integrator against the reference, per scenario."""
-    from pncli.plant.reference import impact_duties
+    from plant_reference import impact_duties
 
     rig_params, cp = _preset("light")   # a well-conditioned replay (see the module docstring)
     T = rig_params.valve.pwm_period_s

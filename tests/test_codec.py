@@ -12,14 +12,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pncli.backends.serial import examples
-from pncli.backends.serial.cobs import CobsError, cobs_decode, cobs_encode
-from pncli.backends.serial.codec import (
+from pncli.protocol import examples
+from pncli.protocol.cobs import CobsError, cobs_decode, cobs_encode
+from pncli.protocol.codec import (
     MAX_FRAME_BYTES, BadCobs, BadCrc, BadLength, DecodeError, EncodeError, FrameTooLong, StreamDecoder,
     UnknownType, decode_frame, encode, encode_payload,
 )
-from pncli.backends.serial.crc import crc16_ccitt_false, crc16_ccitt_false_reference, crc32
-from pncli.backends.serial.messages import (
+from pncli.protocol.crc import crc16_ccitt_false, crc16_ccitt_false_reference, crc32
+from pncli.protocol.messages import (
     MESSAGE_TYPES, SCHEMA_HASH, SCHEMA_TEXT, Field, Message, Sample, schema_hash, schema_text,
 )
 

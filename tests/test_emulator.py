@@ -14,8 +14,8 @@ import time
 import numpy as np
 import pytest
 
-from pncli.backends.serial.codec import DecodeError, StreamDecoder, encode
-from pncli.backends.serial.messages import (
+from pncli.protocol.codec import DecodeError, StreamDecoder, encode
+from pncli.protocol.messages import (
     NO_SEQ, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault, FaultFlag, Hello, HelloAck, HelloAckFlag,
     Sample, Status, StatusCode,
 )

@@ -17,11 +17,11 @@ import pytest
 
 from emulator_process import EmulatorProcess
 from pncli.backends.serial import SerialBackend
-from pncli.backends.serial.cobs import cobs_decode, cobs_encode, CobsError
-from pncli.backends.serial.codec import StreamDecoder, encode
-from pncli.backends.serial.crc import crc16_ccitt_false
-from pncli.backends.serial.gen_c import HEADER_PATH, generate_header
-from pncli.backends.serial.messages import (
+from pncli.protocol.cobs import cobs_decode, cobs_encode, CobsError
+from pncli.protocol.codec import StreamDecoder, encode
+from pncli.protocol.crc import crc16_ccitt_false
+from pncli.protocol.gen_c import HEADER_PATH, generate_header
+from pncli.protocol.messages import (
     NO_SEQ, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault, FaultFlag, Hello, HelloAck,
     HelloAckFlag, Sample, Status, StatusCode,
 )
@@ -54,12 +54,12 @@ def fwlib(tmp_path_factory):
 def test_committed_firmware_header_is_generated_from_messages_py():
     committed = (fb.FIRMWARE_DIR.parent / HEADER_PATH).read_text()
     assert committed == generate_header(), \
-        f"{HEADER_PATH} is stale: run `python -m pncli.backends.serial.gen_c`"
+        f"{HEADER_PATH} is stale: run `python -m pncli.protocol.gen_c`"
     assert f"#define PN_SCHEMA_HASH 0x{SCHEMA_HASH:08X}u" in committed
 
 
 def test_header_generator_check_mode_detects_a_stale_header(tmp_path, monkeypatch):
-    from pncli.backends.serial import gen_c
+    from pncli.protocol import gen_c
     (tmp_path / HEADER_PATH).parent.mkdir(parents=True)
     (tmp_path / HEADER_PATH).write_text(generate_header().replace("PN_SIZE_SAMPLE 44u", "PN_SIZE_SAMPLE 45u"))
     monkeypatch.setattr(gen_c, "_repo_root", lambda: tmp_path)

@@ -1,4 +1,4 @@
-"""The fast simulator against the tight-tolerance reference integrator (pncli.plant.reference).
+"""The fast simulator against the tight-tolerance reference integrator (tests/plant_reference.py).
 
 Both integrate the same right-hand side over the same valve switching segments; the
 reference with DOP853 at rtol 1e-10.  Bounds and measured values:
@@ -8,9 +8,9 @@ docs/simulator-performance.md.
 import numpy as np
 import pytest
 
+from plant_reference import closed_loop_duties, impact_duties, integrate_reference, pose_errors, simulate_fast
+
 from pncli.plant import core
-from pncli.plant.reference import (closed_loop_duties, impact_duties, integrate_reference, pose_errors,
-                                   simulate_fast)
 from pncli.plant.rig import SimulatedRig
 
 POS_BOUND_M = 1e-6

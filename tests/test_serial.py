@@ -19,7 +19,7 @@ from click.testing import CliRunner
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend, load_calibration, open_serial_backend
 from pncli.backends.serial.cli import calibrate_sensors
-from pncli.backends.serial.messages import DeviceState, FaultFlag
+from pncli.protocol.messages import DeviceState, FaultFlag
 from pncli.backends.sim import SimBackend
 from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
 from pncli.emulator.faults import DESTRUCTIVE

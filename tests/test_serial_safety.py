@@ -23,8 +23,8 @@ import pytest
 from emulator_process import EmulatorProcess
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend
-from pncli.backends.serial.codec import StreamDecoder
-from pncli.backends.serial.messages import (PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm,
+from pncli.protocol.codec import StreamDecoder
+from pncli.protocol.messages import (PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm,
                                             Hello, HelloAck, Sample, Status, StatusCode)
 from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
 from pncli.errors import ConfigError, DeviceFault
@@ -463,8 +463,8 @@ def test_hello_leaves_an_armed_device_armed():
 def _raw_frame(payload: bytes) -> bytes:
     """A CRC-valid frame around any payload (another version's message, an unknown type)."""
     import struct
-    from pncli.backends.serial.cobs import cobs_encode
-    from pncli.backends.serial.crc import crc16_ccitt_false
+    from pncli.protocol.cobs import cobs_encode
+    from pncli.protocol.crc import crc16_ccitt_false
     return b"\x00" + cobs_encode(payload + struct.pack("<H", crc16_ccitt_false(payload))) + b"\x00"
 
 

@@ -1,6 +1,6 @@
 """The device interface: what the controller sees of a rig, and nothing more.
 
-Every 10 ms tick the backend delivers one :class:`SensorSample` (time, 6 rod
+Every 10 ms tick the backend delivers one :class:`~pncli.samples.SensorSample` (time, 6 rod
 displacements, 6 chamber pressures, the force-sensor reading) and takes 6 PWM duty
 ratios.  Time base (one rule for the whole project): sample ``k`` is taken at device
 time ``t_k = k * period``; the command sent in answer to sample ``k`` is applied by the
@@ -15,9 +15,10 @@ controllers and estimators never call it.
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass
 
 import numpy as np
+
+from pncli.samples import AppliedCommand, SensorSample
 
 __all__ = ["SensorSample", "AppliedCommand", "Backend", "LinkLost", "SAFE_DUTIES"]
 
@@ -27,48 +28,6 @@ SAFE_DUTIES = np.zeros(6)
 
 class LinkLost(RuntimeError):
     """The backend lost its device (no valid sample for 3 periods, port closed, ...)."""
-
-
-@dataclass(frozen=True)
-class SensorSample:
-    """One tick of what a real rig measures (SI units).
-
-    Attributes
-    ----------
-    seq : int
-        Tick index ``k`` (device sample counter).
-    t_s : float
-        Device time of the sample, s.
-    rod_m : (6,) ndarray
-        Potentiometer readings, rod displacements of links a..f, m.
-    pressure_Pa : (6,) ndarray
-        Head-chamber pressures, gauge, Pa.
-    force_N : float
-        Evaluation force-sensor reading, N (positive = pushing).  Controllers and
-        estimators must not read it; it is for identification and evaluation.
-    faults : int
-        Device fault flags (0 = none).
-    applied_seq : int
-        Sequence number of the last command the device applied (-1 = none yet).
-    """
-
-    seq: int
-    t_s: float
-    rod_m: np.ndarray
-    pressure_Pa: np.ndarray
-    force_N: float
-    faults: int = 0
-    applied_seq: int = -1
-
-
-@dataclass(frozen=True)
-class AppliedCommand:
-    """What the backend actually applies for a command (after clipping and arming)."""
-
-    seq: int
-    duties: np.ndarray
-    armed: bool = True
-    note: str = ""
 
 
 class Backend(abc.ABC):

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pncli.backends.base import AppliedCommand, Backend, SensorSample
+from pncli.backends.base import Backend
 from pncli.plant.params import RigParams
 from pncli.plant.rig import SimulatedRig
+from pncli.samples import AppliedCommand, SensorSample
 
 __all__ = ["SimBackend"]
 

@@ -24,13 +24,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pncli.backends.base import SensorSample
 from pncli.control.blocks import DiagonalBlock, tf_c1, tf_c2, tf_q, tf_q_nominal, tf_second_order
 from pncli.control.params import ControllerParams
 from pncli.control.valve import duty_for_pressure
 from pncli.errors import KinematicsError
 from pncli.kinematics import _kernels as K
 from pncli.kinematics.geometry import StewartGeometry
+from pncli.samples import SensorSample
 
 __all__ = ["PositionController", "ControlOutput", "DISCRETISATION"]
 

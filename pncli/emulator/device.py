@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pncli.backends.serial.calibration import Calibration
-from pncli.backends.serial.codec import BadLength, DecodeError
-from pncli.backends.serial.messages import (
+from pncli.protocol.calibration import Calibration
+from pncli.protocol.codec import BadLength, DecodeError
+from pncli.protocol.messages import (
     DUTY_FULL_SCALE, NO_SEQ, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault,
     FaultFlag, Hello, HelloAck, HelloAckFlag, Message, MsgType, Sample, Status, StatusCode,
 )

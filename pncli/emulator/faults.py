@@ -89,7 +89,7 @@ class FaultPlan:
     refuse_arm: str | None = None
 
     def __post_init__(self):
-        from pncli.backends.serial.messages import MsgType, StatusCode
+        from pncli.protocol.messages import MsgType, StatusCode
         for k, v in self.drop_first.items():
             if k not in MsgType.__members__:
                 raise ConfigError(f"fault plan: drop_first: unknown message '{k}' "

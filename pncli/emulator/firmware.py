@@ -25,8 +25,8 @@ import time
 
 import numpy as np
 
-from pncli.backends.serial.codec import MAX_FRAME_BYTES, DecodeError, decode_frame, encode
-from pncli.backends.serial.messages import (
+from pncli.protocol.codec import MAX_FRAME_BYTES, DecodeError, decode_frame, encode
+from pncli.protocol.messages import (
     DUTY_FULL_SCALE, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Sample, Status, StatusCode,
 )
 from pncli.emulator.device import WATCHDOG_TICKS, DeviceCalibration

@@ -30,9 +30,9 @@ import time
 
 import numpy as np
 
-from pncli.backends.serial.codec import DecodeError, StreamDecoder, encode
-from pncli.backends.serial.messages import Arm, Command, DeviceState, Sample, StatusCode
-from pncli.backends.serial.stats import LatencyRecorder
+from pncli.protocol.codec import DecodeError, StreamDecoder, encode
+from pncli.protocol.messages import Arm, Command, DeviceState, Sample, StatusCode
+from pncli.protocol.stats import LatencyRecorder
 from pncli.emulator.device import DeviceModel
 from pncli.emulator.faults import FRAME_FAULTS, FaultInjector, FaultPlan
 from pncli.emulator.transport import Transport, TransportClosed

@@ -17,9 +17,10 @@ from typing import Callable
 
 import numpy as np
 
-from pncli.backends.base import Backend, SensorSample
+from pncli.backends.base import Backend
 from pncli.control.position import PositionController
 from pncli.errors import RecordWriteFailed, RunAborted
+from pncli.samples import SensorSample
 
 __all__ = ["Session"]
 

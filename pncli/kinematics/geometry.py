@@ -17,12 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq, least_squares
 
+from pncli.config.schema import param
 from pncli.errors import KinematicsError
 from pncli.kinematics import _kernels as K
-from pncli.plant.params import Geometry
 
 __all__ = [
-    "LINKS", "PAPER_JTJ_DIAG", "StewartGeometry", "FKResult", "joint_layout",
+    "Geometry", "LINKS", "PAPER_JTJ_DIAG", "StewartGeometry", "FKResult", "joint_layout",
     "decoupling_height", "fit_geometry_to_eq9",
 ]
 
@@ -31,6 +31,20 @@ LINKS = "abcdef"
 PAPER_JTJ_DIAG = np.array([0.9, 0.9, 4.2, 4.9e-3, 5.6e-3, 5.6e-3])
 #: Paper §3.3: the compliance centre lies 4.6 mm above the centre of the bottom plane.
 PAPER_CENTRE_HEIGHT_M = 4.6e-3
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """The joint circles of the platform (the ``[geometry]`` section of a rig file, SI)."""
+
+    base_radius_m: float = param(unit="m", positive=True, help="radius of the base joint circle")
+    base_half_spread_deg: float = param(unit="deg", min=0.0, max=59.0,
+                                        help="half angle between the two base joints of a pair")
+    platform_radius_m: float = param(unit="m", positive=True, help="radius of the platform joint circle")
+    platform_half_spread_deg: float = param(unit="deg", min=0.0, max=59.0,
+                                            help="half angle between the two platform joints of a pair")
+    joint_plane_height_m: float = param(unit="m", positive=True,
+                                        help="height of the platform joint plane above the base joint plane, home pose")
 
 
 def joint_layout(g: Geometry) -> tuple[np.ndarray, np.ndarray]:

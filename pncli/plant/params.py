@@ -16,23 +16,12 @@ from pathlib import Path
 from pncli.config.presets import DEFAULT_PRESET, preset_paths, resolve_rig
 from pncli.config.schema import build, load_toml, param, section_sources
 from pncli.errors import ConfigError
+from pncli.kinematics.geometry import Geometry
 
 __all__ = [
     "Geometry", "Cylinder", "Spring", "Friction", "EndStop", "Chamber", "Valve", "Supply",
     "Platform", "Sensors", "Finger", "Integrator", "RigParams", "load_rig", "default_rig_path",
 ]
-
-
-@dataclass(frozen=True)
-class Geometry:
-    base_radius_m: float = param(unit="m", positive=True, help="radius of the base joint circle")
-    base_half_spread_deg: float = param(unit="deg", min=0.0, max=59.0,
-                                        help="half angle between the two base joints of a pair")
-    platform_radius_m: float = param(unit="m", positive=True, help="radius of the platform joint circle")
-    platform_half_spread_deg: float = param(unit="deg", min=0.0, max=59.0,
-                                            help="half angle between the two platform joints of a pair")
-    joint_plane_height_m: float = param(unit="m", positive=True,
-                                        help="height of the platform joint plane above the base joint plane, home pose")
 
 
 @dataclass(frozen=True)

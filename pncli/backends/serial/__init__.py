@@ -1,12 +1,13 @@
-"""Serial hardware backend: wire protocol (docs/protocol.md), codec, host loop, calibration.
+"""Serial hardware backend: the host end of the wire protocol (docs/protocol.md).
 
-Modules: :mod:`.crc`, :mod:`.cobs` (framing primitives), :mod:`.messages` (layouts,
-schema hash), :mod:`.codec` (frames and the stream decoder), :mod:`.port` (opening the
-port), :mod:`.calibration` and :mod:`.calibrate` (counts -> SI), :mod:`.stats`,
-:mod:`.host` (:class:`SerialBackend`), :mod:`.cli` (click commands).
+The protocol itself (layouts, codec, framing, the sensor calibration) is
+:mod:`pncli.protocol`, shared with the emulator.  Modules: :mod:`.port` (opening the
+port), :mod:`.calibrate` (zeroing the sensors, counts -> SI), :mod:`.ledger` (the fate of
+each command), :mod:`.host` (:class:`SerialBackend`).  The click commands are in
+:mod:`pncli.app`.
 """
 
-from pncli.backends.serial.calibration import Calibration, load_calibration, save_calibration
+from pncli.protocol.calibration import Calibration, load_calibration, save_calibration
 from pncli.backends.serial.host import SerialBackend, open_serial_backend
 
 __all__ = ["SerialBackend", "open_serial_backend", "Calibration", "load_calibration", "save_calibration"]

@@ -18,9 +18,9 @@ import click
 
 from pncli.backends.base import LinkLost
 from pncli.backends.serial.calibrate import collect_rest_counts, offsets_from_rest
-from pncli.backends.serial.calibration import save_calibration
+from pncli.protocol.calibration import save_calibration
 from pncli.backends.serial.host import open_serial_backend
-from pncli.backends.serial.rt import request_realtime
+from pncli.protocol.rt import request_realtime
 from pncli.errors import PncliError
 
 __all__ = ["emulate", "calibrate_sensors", "open_serial_backend", "COMMANDS"]

@@ -30,17 +30,18 @@ from pathlib import Path
 import numpy as np
 import serial
 
-from pncli.backends.base import AppliedCommand, Backend, LinkLost, SensorSample
-from pncli.backends.serial.calibration import Calibration, load_calibration
-from pncli.backends.serial.codec import BadLength, DecodeError, StreamDecoder, encode
-from pncli.backends.serial.messages import (
+from pncli.backends.base import Backend, LinkLost
+from pncli.protocol.calibration import Calibration, load_calibration
+from pncli.protocol.codec import BadLength, DecodeError, StreamDecoder, encode
+from pncli.protocol.messages import (
     DUTY_FULL_SCALE, NO_SEQ, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault,
     FaultFlag, Hello, HelloAck, HelloAckFlag, MsgType, Sample, Status, StatusCode,
 )
 from pncli.backends.serial.ledger import CommandLedger
 from pncli.backends.serial.port import DEFAULT_BAUDRATE, open_port
-from pncli.backends.serial.stats import LatencyRecorder
+from pncli.protocol.stats import LatencyRecorder
 from pncli.errors import DeviceFault, PncliError
+from pncli.samples import AppliedCommand, SensorSample
 
 __all__ = ["SerialBackend", "open_serial_backend"]
 
@@ -63,7 +64,7 @@ class SerialBackend(Backend):
         ``socket://127.0.0.1:5760``).
     calibration : Calibration or path, optional
         Counts -> SI calibration; a path is read with
-        :func:`~pncli.backends.serial.calibration.load_calibration`.  Default: the
+        :func:`~pncli.protocol.calibration.load_calibration`.  Default: the
         nominal calibration announced by the device in HELLO_ACK.
     timeout_s : float
         Bound of :meth:`connect` (open, handshake, DISARM), of every request, and of

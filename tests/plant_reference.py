@@ -10,7 +10,9 @@ the model (end-stop contact, the ``|v|`` of LuGre) are handled by step rejection
 
 It is slow (hundreds of times slower than the simulator) and exists only to measure
 the fast integrator's error (``tests/test_reference.py``,
-``benchmarks/sim_rtf.py``, ``docs/simulator-performance.md``).
+``benchmarks/sim_rtf.py``, ``docs/simulator-performance.md``): a test harness, so it
+lives beside the tests, not in the package (it drives a closed loop, which the plant
+must not import).
 
 :func:`closed_loop_duties` records the duty sequence of a closed-loop run (lift from
 rest and two steps) to replay open loop in both integrators.
@@ -25,9 +27,14 @@ import numpy as np
 from numba import njit
 from scipy.integrate import solve_ivp
 
+from pncli.backends.sim import SimBackend
+from pncli.control.params import load_controller
+from pncli.control.position import PositionController
+from pncli.experiments.phases import lift_reference
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant import core
 from pncli.plant.params import RigParams
+from pncli.plant.rig import SimulatedRig
 
 __all__ = ["integrate_reference", "default_atol", "closed_loop_duties", "impact_duties", "simulate_fast",
            "pose_errors"]
@@ -157,10 +164,6 @@ def simulate_fast(rig_params: RigParams, duties_sequence, x0, integrator: str = 
     comparison.  No finger, no link forces.  ``full_output``: also return the number of
     right-hand-side evaluations.
     """
-    import dataclasses
-
-    from pncli.plant.rig import SimulatedRig
-
     D = np.asarray(duties_sequence, float).reshape(-1, 6)
     if integrator == "default" and max_step_s is not None:
         rig_params = dataclasses.replace(
@@ -225,11 +228,6 @@ def closed_loop_duties(rig_params: RigParams, seconds: float = 2.0, seed: int = 
     x0 : (44,) state at the start, duties : (n, 6) the duties the plant applied in each
     period, X : (n, 44) the closed-loop states at the period ends (fast simulator).
     """
-    from pncli.backends.sim import SimBackend
-    from pncli.control.params import load_controller
-    from pncli.control.position import PositionController
-    from pncli.experiments.phases import lift_reference
-
     cp = load_controller() if cp is None else cp
     cp = dataclasses.replace(cp, wn_rad_per_s=(8.0,) * 6, zeta=(1.0, 2.0, 1.0, 1.0, 2.0, 1.0))
     be = SimBackend(rig_params, seed=seed, initial=initial)

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pncli.backends.serial.messages import HelloAck, Sample
+from pncli.protocol.messages import HelloAck, Sample
 from pncli.config.schema import load_toml
 from pncli.errors import ConfigError
 

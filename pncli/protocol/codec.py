@@ -14,9 +14,9 @@ from __future__ import annotations
 import struct
 from collections import Counter
 
-from pncli.backends.serial.cobs import CobsError, cobs_decode, cobs_encode
-from pncli.backends.serial.crc import crc16_ccitt_false
-from pncli.backends.serial.messages import MESSAGE_TYPES, Message
+from pncli.protocol.cobs import CobsError, cobs_decode, cobs_encode
+from pncli.protocol.crc import crc16_ccitt_false
+from pncli.protocol.messages import MESSAGE_TYPES, Message
 
 __all__ = [
     "DELIMITER", "HEADER_SIZE", "CRC_SIZE", "MAX_FRAME_BYTES",

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-from pncli.backends.serial.crc import crc32
+from pncli.protocol.crc import crc32
 
 __all__ = [
     "PROTOCOL_VERSION", "SCHEMA_TEXT", "SCHEMA_HASH", "DUTY_FULL_SCALE", "NO_SEQ",

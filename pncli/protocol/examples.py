@@ -1,14 +1,14 @@
 """Example frames for docs/protocol.md (checked by tests/test_codec.py).
 
-``python -m pncli.backends.serial.examples`` prints the Markdown of the examples
+``python -m pncli.protocol.examples`` prints the Markdown of the examples
 section; every hex dump in the document must equal what the codec produces.
 """
 
 from __future__ import annotations
 
-from pncli.backends.serial.codec import encode, encode_payload
-from pncli.backends.serial.crc import crc16_ccitt_false
-from pncli.backends.serial.messages import (
+from pncli.protocol.codec import encode, encode_payload
+from pncli.protocol.crc import crc16_ccitt_false
+from pncli.protocol.messages import (
     PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault, FaultFlag, Hello, HelloAck,
     Sample, Status, StatusCode,
 )
