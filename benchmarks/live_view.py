@@ -39,7 +39,7 @@ import tempfile
 import time
 from pathlib import Path
 
-PNCLI = [sys.executable, "-c", "from pncli.cli import main; main()"]
+PNCLI = [sys.executable, "-c", "from pncli.app.cli import main; main()"]
 ENV = dict(os.environ, RERUN_ANALYTICS="0")
 
 

@@ -219,7 +219,7 @@ def measure_run(experiment: str) -> dict:
         ``/sensors``), ``experiment``.
     """
     import pncli.recorder.writer as writer
-    from pncli.cli import main as cli_main
+    from pncli.app.cli import main as cli_main
 
     spent = [0.0]
 

@@ -23,7 +23,7 @@ def main():
     ap.add_argument("--points", type=int, default=16)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    from pncli.sweep import Grid, run_sweep
+    from pncli.app.sweep import Grid, run_sweep
     values = [round(1.5 + 0.05 * i, 3) for i in range(a.points)]
     grid = Grid({"settle_s": values})
     tmp = Path(tempfile.mkdtemp(prefix="pncli-sweep-bench-"))

@@ -1,7 +1,7 @@
 """The README's promise for every command: bad input ends with one ``error:`` line on
 stderr, exit code 2, no traceback and nothing left behind (issue 14, classes A-J).
 
-Every case runs ``pncli.cli.main`` in-process (fast: no interpreter start-up, no run).
+Every case runs ``pncli.app.cli.main`` in-process (fast: no interpreter start-up, no run).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from pncli.cli import main
+from pncli.app.cli import main
 
 EXP = Path(__file__).resolve().parents[1] / "pncli" / "data" / "experiments"
 
@@ -248,7 +248,7 @@ def test_scheduler_url_check():
 
 
 def test_exit_codes_of_summaries():
-    from pncli.cli_common import exit_code_of, worst_exit_code
+    from pncli.app.cli_common import exit_code_of, worst_exit_code
     ok = {"status": "completed", "checks": [{"passed": True}]}
     failed = {"status": "completed", "checks": [{"passed": True}, {"passed": False}]}
     assert exit_code_of(ok) == 0 and exit_code_of(failed) == 1
@@ -270,7 +270,7 @@ def test_help_documents_exit_codes(capsys):
 
 def test_no_swallowed_import_error():
     import inspect
-    import pncli.cli as c
+    import pncli.app.cli as c
     src = inspect.getsource(c)
     assert "except ImportError" not in src
     names = {cmd for cmd in c.cli.commands}

@@ -39,7 +39,7 @@ def test_stiffness_rules_keep_eq13_and_their_definition(beta_deg):
 @pytest.fixture(scope="module")
 def calibration(tmp_path_factory):
     """Identify first, as a user does on a rig, and keep its calibration."""
-    from pncli.estimation.cli import save_from_summary
+    from pncli.app.cli_estimation import save_from_summary
     d = tmp_path_factory.mktemp("cal")
     s = run_experiment(get_experiment("identify"), RunOptions("identify", out=d / "identify", progress=False))
     return str(save_from_summary(s, d / "calibration.toml", 0.9))
@@ -98,7 +98,7 @@ def test_a_push_beyond_the_stroke_ends_safely(calibration, tmp_path):
     (["--alpha", "400"], "above the allowed maximum"),
 ])
 def test_bad_compliance_input(tmp_path, capsys, args, needle):
-    from pncli.cli import main
+    from pncli.app.cli import main
     with pytest.raises(SystemExit) as e:
         main(["run", "compliance-display", *args, "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err

@@ -379,7 +379,7 @@ def test_emulator_module_reports_bad_input_in_one_line(tmp_path, capsys):
 def test_emulate_command_with_click_runner(tmp_path):
     from click.testing import CliRunner
 
-    from pncli.backends.serial.cli import emulate
+    from pncli.app.cli_serial import emulate
     plan = tmp_path / "plan.toml"
     plan.write_text('[[events]]\ntick = 3\nkind = "close"\n')
     stats = tmp_path / "s.json"

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pncli.cli import main
+from pncli.app.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,7 +44,7 @@ def test_failed_write_stops_the_run_exit_3_record_recoverable(tmp_path):
     exit 3, and what was written is recovered whole."""
     out = tmp_path / "run"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.run([sys.executable, "-m", "pncli.cli", "run", "step-response", "--axis", "z", "--json",
+    p = subprocess.run([sys.executable, "-m", "pncli.app.cli", "run", "step-response", "--axis", "z", "--json",
                         "--out", str(out)], cwd=tmp_path, env=env, capture_output=True, text=True,
                        preexec_fn=_small_files(200_000), timeout=300)
     lines = p.stderr.strip().splitlines()
@@ -97,7 +97,7 @@ def test_step_response_all_checks_pass_exits_0_failing_check_exits_1(tmp_path, c
 
 
 def test_aborted_summary_exits_3(capsys):
-    from pncli.cli_common import report_run
+    from pncli.app.cli_common import report_run
     with pytest.raises(SystemExit) as e:
         report_run({"experiment": "x", "status": "aborted", "reason": "rod reading outside the stroke",
                     "checks": [], "record": "r.mcap"}, as_json=True)
@@ -178,7 +178,7 @@ def test_checks_are_typed_one_default_in_the_file(tmp_path):
     (tmp_path / "neg.toml").write_text(text.replace("rms_dev_pct = 5.0", "rms_dev_pct = -5.0"))
     with pytest.raises(ConfigError, match="must be > 0"):
         load_experiment_file(tmp_path / "neg.toml", cls.Params, {}, cls.Checks)
-    src = (ROOT / "pncli" / "experiments" / "report.py").read_text()
+    src = (ROOT / "pncli" / "app" / "report.py").read_text()
     assert "coherence_threshold" not in src
 
 

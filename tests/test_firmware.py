@@ -561,7 +561,7 @@ def test_calibrate_sensors_against_the_firmware(tmp_path, fwlib):
     """Step 1 of verifying a port (docs/firmware.md): zero the sensors without arming."""
     from click.testing import CliRunner
     from pncli.backends.serial import load_calibration
-    from pncli.backends.serial.cli import calibrate_sensors
+    from pncli.app.cli_serial import calibrate_sensors
     out = tmp_path / "cal.toml"
     with fw_emulator(fwlib, seed=5) as emu:
         r = CliRunner().invoke(calibrate_sensors, ["--port", emu.transport.url, "--out", str(out),

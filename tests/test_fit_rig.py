@@ -11,7 +11,7 @@ import re
 
 import pytest
 
-from pncli.cli import main
+from pncli.app.cli import main
 from pncli.experiments.registry import get_experiment
 from pncli.experiments.runner import RunOptions, run_experiment
 from pncli.fitrig.params import get_value, parse_names, with_values

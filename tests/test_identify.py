@@ -179,7 +179,7 @@ def _invoke(cmd, args):
     (["--fmin-hz", "0.05"], "below the resolution"),
 ])
 def test_identify_bad_input(tmp_path, args, needle):
-    from pncli.estimation.cli import identify
+    from pncli.app.cli_estimation import identify
     save = tmp_path / "cal.toml"
     save.write_text("keep me\n")
     r = _invoke(identify, args + ["--out", str(tmp_path / "run"), "--save", str(save)])
@@ -189,7 +189,7 @@ def test_identify_bad_input(tmp_path, args, needle):
 
 
 def test_identify_bad_save_path(tmp_path):
-    from pncli.estimation.cli import identify
+    from pncli.app.cli_estimation import identify
     r = _invoke(identify, ["--out", str(tmp_path / "run"), "--save", str(tmp_path / "nope" / "cal.toml")])
     assert isinstance(r.exception, PncliError) and "does not exist" in str(r.exception)
     assert not (tmp_path / "run").exists()
@@ -200,7 +200,7 @@ def test_identify_bad_save_path(tmp_path):
     (lambda p: p.write_text("K_i = [\n"), "not valid TOML"),
 ])
 def test_force_estimation_bad_calibration(tmp_path, make, needle):
-    from pncli.estimation.cli import run_force_estimation
+    from pncli.app.cli_estimation import run_force_estimation
     cal = tmp_path / "cal.toml"
     make(cal)
     r = _invoke(run_force_estimation, ["--calibration", str(cal), "--out", str(tmp_path / "run")])
@@ -211,7 +211,7 @@ def test_force_estimation_bad_calibration(tmp_path, make, needle):
 # -- the runs on the simulated rig ---------------------------------------------------------------
 @pytest.fixture(scope="module")
 def identified(tmp_path_factory):
-    from pncli.estimation.cli import identify
+    from pncli.app.cli_estimation import identify
     d = tmp_path_factory.mktemp("ident")
     r = CliRunner().invoke(identify, ["--json", "--out", str(d / "run"), "--save", str(d / "cal.toml")])
     s = json.loads(r.output)
@@ -269,7 +269,7 @@ def test_force_estimation_on_the_paper_rig_and_the_light_contrast(identified, tm
     and with a fresh identification; on the light preset Eq. 4's model misses and the identified
     calibration is what makes the push right (docs/identify.md)."""
     from pncli.config.presets import preset_paths
-    from pncli.estimation.cli import run_force_estimation
+    from pncli.app.cli_estimation import run_force_estimation
     _, d = identified
     runs = {}
     light_cp = str(preset_paths("light").controller)

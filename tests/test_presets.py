@@ -69,7 +69,7 @@ def test_shipped_calibration_is_not_stale(name):
 
 
 def test_record_names_the_preset_and_light_runs(tmp_path):
-    from pncli.cli import cli
+    from pncli.app.cli import cli
     from pncli.recorder import open_record
     r = CliRunner().invoke(cli, ["run", "step-response", "--axis", "z", "--rig", "light", "--json",
                                  "--out", str(tmp_path / "run")])
@@ -82,7 +82,7 @@ def test_record_names_the_preset_and_light_runs(tmp_path):
 
 
 def _main(args, capsys):
-    from pncli.cli import main
+    from pncli.app.cli import main
     with pytest.raises(SystemExit) as e:
         main(args)
     return e.value.code, capsys.readouterr().err

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from pncli.cli import main
+from pncli.app.cli import main
 from pncli.recorder import open_record
 
 
@@ -88,12 +88,12 @@ def test_shell_completion_of_axis_backend_and_log(tmp_path):
 
     def complete(words, cword):
         env = dict(os.environ, _PNCLI_COMPLETE="bash_complete", COMP_WORDS=" ".join(words), COMP_CWORD=str(cword))
-        out = subprocess.run([sys.executable, "-c", "from pncli.cli import main; main()"], env=env, cwd=tmp_path,
+        out = subprocess.run([sys.executable, "-c", "from pncli.app.cli import main; main()"], env=env, cwd=tmp_path,
                              capture_output=True, text=True, timeout=60).stdout
         return [ln.split(",", 1)[1] for ln in out.splitlines() if "," in ln]
     assert complete(["pncli", "run", "step-response", "--axis", "r"], 4) == ["roll"]
     assert complete(["pncli", "run", "step-response", "--backend", "s"], 4) == ["sim", "serial"]
     assert "file" in subprocess.run(
-        [sys.executable, "-c", "from pncli.cli import main; main()"],
+        [sys.executable, "-c", "from pncli.app.cli import main; main()"],
         env=dict(os.environ, _PNCLI_COMPLETE="bash_complete", COMP_WORDS="pncli info ru", COMP_CWORD="2"),
         cwd=tmp_path, capture_output=True, text=True, timeout=60).stdout  # paths completed by the shell

@@ -18,7 +18,7 @@ from click.testing import CliRunner
 
 from pncli.errors import PncliError
 from pncli.recorder import Recorder, open_record
-from pncli.recorder.cli import COMMANDS
+from pncli.app.cli_recorder import COMMANDS
 from pncli.recorder.replay import TIMELINE, send
 from pncli.recorder.scene import (geometry_from_metadata, hemisphere_wire, leg_segments,
                                   pose_track)

@@ -12,7 +12,7 @@ from pncli.recorder import open_record, recover
 
 CHILD = """
 import sys
-from pncli.cli import main
+from pncli.app.cli import main
 main(["run", "step-response", "--out", sys.argv[1], "--json"])
 """
 

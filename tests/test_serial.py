@@ -18,7 +18,7 @@ from click.testing import CliRunner
 
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend, load_calibration, open_serial_backend
-from pncli.backends.serial.cli import calibrate_sensors
+from pncli.app.cli_serial import calibrate_sensors
 from pncli.protocol.messages import DeviceState, FaultFlag
 from pncli.backends.sim import SimBackend
 from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport

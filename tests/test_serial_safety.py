@@ -203,7 +203,7 @@ def test_command_ledger_settles_each_command_from_applied_seq():
 
 
 def test_a_run_whose_commands_were_not_applied_fails_its_link_check(tmp_path, monkeypatch):
-    from pncli.cli_common import report_run
+    from pncli.app.cli_common import report_run
     set_backend_defaults(monkeypatch, max_rearms=20)
     emu = EmulatorProcess(tmp_path, plan={"seed": 5, "rx_rates": {"drop_command": 0.05}})
     try:
@@ -257,7 +257,7 @@ def test_lost_disarm_or_status_while_connecting_is_retried(drop):
 # -- 5. every exit path vents: SIGTERM, link loss ----------------------------------------------------------
 CHILD = """
 import sys
-from pncli.cli import main
+from pncli.app.cli import main
 main(["run", "step-response", "--out", sys.argv[1], "--json", *sys.argv[2:]])
 """
 
@@ -519,7 +519,7 @@ def test_fault_plan_new_keys_are_validated(tmp_path):
 def test_calibrate_sensors_works_right_after_a_lockstep_run(tmp_path):
     """Point 8's symptom: the SAMPLE a lock-step device resends after HELLO predates the DISARM."""
     from click.testing import CliRunner
-    from pncli.backends.serial.cli import calibrate_sensors
+    from pncli.app.cli_serial import calibrate_sensors
     with emulator(initial="vented") as emu:
         s = run_open_loop(emu, tmp_path, duties=[0.0, 0.0])      # the rods stay at rest
         assert s["status"] == "completed"

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from pncli.cli import main
+from pncli.app.cli import main
 
 
 def run_cli(args, capsys):

@@ -6,9 +6,9 @@ import time
 import pandas as pd
 import pytest
 
-from pncli.cli import main
+from pncli.app.cli import main
 from pncli.errors import PncliError
-from pncli.sweep.grid import parse_values, resolve_name
+from pncli.app.sweep.grid import parse_values, resolve_name
 
 
 def run_cli(args, capsys):
@@ -74,7 +74,7 @@ def test_bad_point_is_refused_before_the_cluster(tmp_path, capsys):
 
 def test_sweep_exit_code_is_its_worst_point():
     import pandas as pd
-    from pncli.cli_common import sweep_exit_code
+    from pncli.app.cli_common import sweep_exit_code
     t = pd.DataFrame({"status": ["completed", "completed"], "checks_passed": [2, 2], "checks_total": [2, 2]})
     assert sweep_exit_code(t) == 0
     t.loc[1, "checks_passed"] = 1

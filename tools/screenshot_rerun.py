@@ -124,7 +124,7 @@ def main(argv=None) -> int:
     try:
         if src.suffix != ".rrd":
             rrd = Path(tmp) / "replay.rrd"
-            subprocess.run([sys.executable, "-c", "from pncli.cli import main; main()", "replay", str(src),
+            subprocess.run([sys.executable, "-c", "from pncli.app.cli import main; main()", "replay", str(src),
                             "--save", str(rrd)], check=True, env=ENV)
             src = rrd
         rerun = Path(sys.executable).with_name("rerun")

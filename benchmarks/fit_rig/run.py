@@ -27,7 +27,7 @@ PARAMS = "mass,coulomb,viscous,conductance,dead_volume,spring_preload,opening_de
 
 
 def pncli(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pncli.cli", *map(str, args)], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "pncli.app.cli", *map(str, args)], capture_output=True, text=True)
 
 
 def make_records(out: Path) -> dict:

@@ -13,7 +13,7 @@ __all__ = ["main"]
 
 def main(argv=None) -> int:
     """Run ``emulate``; a :class:`~pncli.errors.PncliError` prints ``error: ...`` and returns 2."""
-    from pncli.backends.serial.cli import emulate
+    from pncli.app.cli_serial import emulate
     try:
         emulate.main(args=argv, prog_name="python -m pncli.emulator", standalone_mode=False)
     except PncliError as e:

@@ -4,7 +4,7 @@
 - :mod:`pncli.estimation.impedance`: Eq. 4 from the controller, Eq. 17, the Eq. 17 fit;
 - :mod:`pncli.estimation.link_force`: the discrete Eq. 3 estimator ``F_e = I_mp (sL_d - sL)``;
 - :mod:`pncli.estimation.calibration`: the calibration file of ``pncli identify --save``;
-- :mod:`pncli.estimation.cli`: the ``identify`` and ``force-estimation`` commands.
+- :mod:`pncli.app.cli_estimation`: the ``identify`` and ``force-estimation`` commands.
 """
 
 from pncli.estimation.calibration import Calibration, geometry_fingerprint, load_calibration, save_calibration

@@ -1,7 +1,7 @@
 """What every ``pncli run`` command shares: its options, progress display and report.
 
-Used by :mod:`pncli.cli` and by the commands that sub-packages contribute
-(:mod:`pncli.estimation.cli`), so that each run command is the same contract.
+Used by :mod:`pncli.app.cli` and by the commands that sub-packages contribute
+(:mod:`pncli.app.cli_estimation`), so that each run command is the same contract.
 """
 
 from __future__ import annotations

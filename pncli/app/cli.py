@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 
 from pncli import __version__
-from pncli.cli_common import (SEED, Progress, common_run_options, emit_json, execute_run, exit_code_of,
+from pncli.app.cli_common import (SEED, Progress, common_run_options, emit_json, execute_run, exit_code_of,
                               progress_factory, report_run, sweep_exit_code)
 from pncli.errors import PncliError
 
@@ -174,7 +174,7 @@ def run_all(as_json, **kw):
     identify runs first and saves the calibration that force-estimation, the compliance
     display (K_d = 5 and 2 N/mm) and compliance-frequency then use.
     """
-    from pncli.experiments.report import run_all as _run_all
+    from pncli.app.report import run_all as _run_all
     combined = _run_all(kw, as_json)
     if as_json:
         _emit_json(combined)
@@ -221,9 +221,9 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
     sweep.png (a line per metric for one parameter, a map for two).
     """
     from pncli.experiments.registry import get_experiment
-    from pncli.sweep import Grid, parse_grid_arg, resolve_name, run_sweep
-    from pncli.sweep.grid import load_plan
-    from pncli.sweep.run import check_sweep_out, validate_points
+    from pncli.app.sweep import Grid, parse_grid_arg, resolve_name, run_sweep
+    from pncli.app.sweep.grid import load_plan
+    from pncli.app.sweep.run import check_sweep_out, validate_points
     from pncli.validate import check_scheduler_url
     if experiment.endswith(".toml"):
         experiment, plan_grids = load_plan(experiment)
@@ -410,10 +410,10 @@ def compare(log_a, log_b, out, as_json, fig_format, dpi):
 def _register_commands():
     """The commands the sub-packages contribute.  An ImportError here is a broken install
     and propagates: a sub-command never silently disappears."""
-    from pncli.backends.serial.cli import COMMANDS as SCOMMANDS
-    from pncli.estimation.cli import identify, run_force_estimation
-    from pncli.fitrig.cli import fit_rig_command
-    from pncli.recorder.cli import COMMANDS
+    from pncli.app.cli_serial import COMMANDS as SCOMMANDS
+    from pncli.app.cli_estimation import identify, run_force_estimation
+    from pncli.app.cli_fitrig import fit_rig_command
+    from pncli.app.cli_recorder import COMMANDS
     for c in COMMANDS:
         cli.add_command(c)
     cli.add_command(identify)

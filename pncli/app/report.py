@@ -154,10 +154,10 @@ def run_all(kw: dict, as_json: bool) -> dict:
     import time
     from pncli.experiments.base import experiments_dir
     from pncli.experiments.registry import RUN_ALL_SWEEPS, get_experiment
-    from pncli.sweep import Grid, parse_grid_arg, resolve_name
-    from pncli.sweep.grid import load_plan
+    from pncli.app.sweep import Grid, parse_grid_arg, resolve_name
+    from pncli.app.sweep.grid import load_plan
     from pncli.experiments.runner import RunOptions, prepare_run
-    from pncli.sweep.run import validate_points
+    from pncli.app.sweep.run import validate_points
     from pncli.validate import check_output_dir, claim_new_dir, claim_run_dir
     t0 = time.perf_counter()
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -190,9 +190,9 @@ def run_all(kw: dict, as_json: bool) -> dict:
 
 def _run_all_in(root: Path, stamp: str, plans, kw: dict, as_json: bool, t0: float) -> dict:
     import time
-    from pncli.cli_common import execute_run, exit_code_of, sweep_exit_code, worst_exit_code
-    from pncli.estimation.cli import save_from_summary
-    from pncli.sweep import run_sweep
+    from pncli.app.cli_common import execute_run, exit_code_of, sweep_exit_code, worst_exit_code
+    from pncli.app.cli_estimation import save_from_summary
+    from pncli.app.sweep import run_sweep
     cal_path = root / "calibration.toml"
     summaries = []
     for label, name, overrides, uses_cal in RUN_ALL_ORDER:

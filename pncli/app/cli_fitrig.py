@@ -1,4 +1,4 @@
-"""``pncli fit-rig``: the command (registered by :mod:`pncli.cli`)."""
+"""``pncli fit-rig``: the command (registered by :mod:`pncli.app.cli`)."""
 
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
             check_scheduler_url(scheduler)
         client = cluster = None
         if workers != 0 or scheduler:
-            from pncli.sweep.run import _connect
+            from pncli.app.sweep.run import _connect
             client, cluster = _connect(scheduler, workers)
         try:
             res = fit_paper_target(rig0, names, client=client, log=_log(as_json), max_nfev=max_nfev)
@@ -109,7 +109,7 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
     say = _log(as_json)
     client = cluster = None
     if workers != 0 or scheduler:
-        from pncli.sweep.run import _connect
+        from pncli.app.sweep.run import _connect
         client, cluster = _connect(scheduler, workers)
     try:
         res = fit_rig(records, rig0, cfg, client=client, log=say)

@@ -18,7 +18,7 @@ from pathlib import Path
 import pandas as pd
 
 from pncli.errors import PncliError
-from pncli.sweep.grid import Grid
+from pncli.app.sweep.grid import Grid
 
 __all__ = ["SweepResult", "run_sweep", "run_point", "validate_points", "check_sweep_out"]
 

@@ -1,13 +1,13 @@
 """Click commands: ``pncli identify`` (Fig. 9a) and ``pncli run force-estimation`` (Fig. 9b).
 
-Register them in ``pncli/cli.py``::
+Register them in ``pncli/app/cli.py``::
 
-    from pncli.estimation.cli import identify, run_force_estimation
+    from pncli.app.cli_estimation import identify, run_force_estimation
     cli.add_command(identify)
     run.add_command(run_force_estimation)
 
 The run options, the progress display and the report are the shared ones of
-:mod:`pncli.cli_common`, so these are the same run contract as every ``pncli run``.
+:mod:`pncli.app.cli_common`, so these are the same run contract as every ``pncli run``.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import click
 
-from pncli.cli_common import common_run_options, execute_run, report_run
+from pncli.app.cli_common import common_run_options, execute_run, report_run
 from pncli.errors import PncliError
 
 __all__ = ["identify", "run_force_estimation", "save_from_summary"]

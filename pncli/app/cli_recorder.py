@@ -2,7 +2,7 @@
 
 Register them on the main group::
 
-    from pncli.recorder.cli import COMMANDS
+    from pncli.app.cli_recorder import COMMANDS
     for cmd in COMMANDS:
         main.add_command(cmd)
 
