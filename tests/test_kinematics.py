@@ -76,3 +76,32 @@ def test_fit_reproduces_the_stored_geometry(geometry):
     g, cost = fit_geometry_to_eq9()
     refit = StewartGeometry(g, geometry.stroke_m)
     np.testing.assert_allclose(np.diag(refit.jtj()), np.diag(geometry.jtj()), rtol=1e-3)
+
+
+def test_one_rpy_convention_kernel_quaternions_and_scipy_agree():
+    """Rz(yaw) Ry(pitch) Rx(roll): scipy's definition, the numba kernel and the quaternion helpers agree."""
+    from scipy.spatial.transform import Rotation
+
+    from pncli.kinematics._kernels import rot_rpy
+    from pncli.kinematics.rotations import quat_of_rpy, quat_to_matrix, rpy_to_matrix, rpy_to_quat
+
+    def elementary(axis, a):
+        c, s = np.cos(a), np.sin(a)
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        R = np.eye(3)
+        R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+        return R
+
+    rng = np.random.default_rng(3)
+    angles = rng.uniform(-np.pi, np.pi, (200, 3))
+    for roll, pitch, yaw in angles:
+        R = elementary(2, yaw) @ elementary(1, pitch) @ elementary(0, roll)
+        np.testing.assert_allclose(rpy_to_matrix(roll, pitch, yaw), R, atol=1e-14)
+        np.testing.assert_allclose(rot_rpy(roll, pitch, yaw), R, atol=1e-14)
+        q = rpy_to_quat(roll, pitch, yaw)
+        assert tuple(q) == pytest.approx(quat_of_rpy(roll, pitch, yaw), abs=1e-15)
+        np.testing.assert_allclose(quat_to_matrix(q), R, atol=1e-14)
+        q_ref = Rotation.from_matrix(R).as_quat()
+        np.testing.assert_allclose(q * np.sign(q[3]), q_ref * np.sign(q_ref[3]), atol=1e-14)
+    np.testing.assert_allclose(rpy_to_matrix(*angles.T), [rot_rpy(*a) for a in angles], atol=1e-14)
+    np.testing.assert_allclose(rpy_to_quat(*angles.T)[7], rpy_to_quat(*angles[7]), atol=0)

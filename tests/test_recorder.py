@@ -22,7 +22,7 @@ from pncli.errors import PncliError
 from pncli.recorder import TOPICS, Recorder, open_record, recover
 from pncli.recorder import metadata as md
 from pncli.recorder.recover import RECOVERED_REASON
-from pncli.recorder.rotations import quat_to_matrix
+from pncli.kinematics.rotations import quat_to_matrix
 from pncli.recorder.topics import SPEC, array_length
 from pncli.recorder.writer import DEFAULT_CHUNK_SIZE
 
@@ -552,7 +552,7 @@ def test_tick_writer_logs_one_call_whole_or_not_at_all(tmp_path):
 
 def test_pose_encoding_matches_the_rotation_formula(tmp_path):
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-    from pncli.recorder.rotations import rpy_to_quat
+    from pncli.kinematics.rotations import rpy_to_quat
     rng = np.random.default_rng(3)
     poses = [np.zeros(6), -np.ones(6), np.array([1e-3, 0, 0, np.pi, -np.pi / 2, 3 * np.pi])]
     poses += list(rng.normal(scale=2.0, size=(40, 6)))

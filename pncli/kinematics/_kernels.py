@@ -26,7 +26,11 @@ __all__ = [
 
 @njit(cache=True)
 def rot_rpy(phi, theta, psi):
-    """Rotation matrix of roll-pitch-yaw angles, ``Rz(psi) Ry(theta) Rx(phi)``."""
+    """Rotation matrix of roll-pitch-yaw angles, ``Rz(psi) Ry(theta) Rx(phi)``.
+
+    The compiled copy of :func:`pncli.kinematics.rotations.rpy_to_matrix` (the project's one
+    convention), tested against it in tests/test_kinematics.py.
+    """
     R = np.empty((3, 3))
     rot_rpy_into(phi, theta, psi, R)
     return R

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pncli.recorder.rotations import quat_to_matrix, rpy_to_quat
+from pncli.kinematics.rotations import quat_to_matrix, rpy_to_quat
 
 __all__ = ["Geometry", "PoseTrack", "geometry_from_metadata", "pose_track", "leg_segments",
            "hemisphere_wire"]

@@ -41,6 +41,8 @@ import struct
 import numpy as np
 from google.protobuf.descriptor import FieldDescriptor as _FD
 
+from pncli.kinematics.rotations import quat_of_rpy
+
 __all__ = ["T_MAX_S", "FlatCodec", "PoseCodec", "flat_codec", "tick_writer"]
 
 #: Largest device time, s (nanoseconds must fit the MCAP and protobuf integers).
@@ -350,18 +352,15 @@ def _pose_encoder(centre: float, parent: str, child: str):
     """:attr:`PoseCodec.encode`: one function, few helper calls (it runs every tick)."""
     frames = _string(0x12, parent) + _string(0x1A, child)
     body = struct.Struct("<BBBdBdBd" "BBBdBdBdBd").pack
-    cos, sin, nan, ndarray = math.cos, math.sin, math.nan, np.ndarray
+    nan, ndarray, quat = math.nan, np.ndarray, quat_of_rpy
     lengths = tuple(bytes((0x0A, n)) for n in range(32))
 
     def encode(ns, h) -> bytes:
         if h.__class__ is not ndarray or h.shape != (6,):
             h = np.asarray(h, dtype=float).reshape(6)
         x, y, z, roll, pitch, yaw = h.tolist()
-        try:  # rpy_to_quat, inlined
-            hr, hp, hy = roll * 0.5, pitch * 0.5, yaw * 0.5
-            cr, sr, cp, sp, cy, sy = cos(hr), sin(hr), cos(hp), sin(hp), cos(hy), sin(hy)
-            qx, qy = sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy
-            qz, qw = cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy
+        try:  # the project's convention (pncli.kinematics.rotations)
+            qx, qy, qz, qw = quat(roll, pitch, yaw)
         except ValueError:  # infinite angles: a NaN rotation, as numpy gives
             qx = qy = qz = qw = nan
         sec, nanos = divmod(ns, 1_000_000_000)
