@@ -1,16 +1,23 @@
 """pncli: reproduce Takaiwa & Noritsugu's pneumatic compliance display.
 
-Sub-packages, one idea each, data flowing one way (backend -> controller -> backend,
-the recorder listening):
+Sub-packages, one idea each, in floors (docs/architecture.md; kept by ``lint-imports``),
+data flowing one way (backend -> controller -> backend, the recorder listening):
 
-- :mod:`pncli.config`      typed, validated parameter and experiment files (TOML)
-- :mod:`pncli.kinematics`  Stewart geometry, IK, Newton-Raphson FK, Jacobian (Eq. 2, Eq. 9)
-- :mod:`pncli.plant`       the simulated rig: cylinders, chambers, valves, platform, sensors
-- :mod:`pncli.backends`    the device interface and its simulated (and serial) backends
-- :mod:`pncli.control`     the position control system (Fig. 3)
-- :mod:`pncli.recorder`    MCAP records
-- :mod:`pncli.experiments` the paper's experiments, each with a fixed lifecycle
+- :mod:`pncli.app`         the command line and everything that chains runs (run all, sweeps)
+- :mod:`pncli.fitrig`      the simulator fitted to a rig's records
+- :mod:`pncli.experiments` the paper's experiments, each with a fixed lifecycle; the tick loop
 - :mod:`pncli.plotting`    figures, made from records
+- :mod:`pncli.recorder`    MCAP records
+- :mod:`pncli.emulator`    the simulated rig behind the serial protocol
+- :mod:`pncli.compliance`  the compliance display (contact point, stiffness, Eq. 11)
+- :mod:`pncli.backends`    the device interface and its simulated and serial backends
+- :mod:`pncli.control`     the position control system (Fig. 3)
+- :mod:`pncli.estimation`  the link force without a force sensor (Eq. 3, Eq. 17)
+- :mod:`pncli.plant`       the simulated rig: cylinders, chambers, valves, platform, sensors
+- :mod:`pncli.kinematics`  Stewart geometry, IK, Newton-Raphson FK, Jacobian (Eq. 2, Eq. 9), rotations
+- :mod:`pncli.protocol`    the wire protocol shared by the serial host and the emulator
+- :mod:`pncli.samples`     the sample and command of one tick
+- :mod:`pncli.config`      typed, validated parameter and experiment files (TOML)
 """
 
 __version__ = "0.1.0"

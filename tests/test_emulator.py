@@ -14,11 +14,6 @@ import time
 import numpy as np
 import pytest
 
-from pncli.protocol.codec import DecodeError, StreamDecoder, encode
-from pncli.protocol.messages import (
-    NO_SEQ, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault, FaultFlag, Hello, HelloAck, HelloAckFlag,
-    Sample, Status, StatusCode,
-)
 from pncli.backends.sim import SimBackend
 from pncli.emulator import (
     DeviceCalibration, DeviceModel, Emulator, FaultEvent, FaultInjector, FaultPlan, PtyTransport, TcpTransport,
@@ -27,6 +22,11 @@ from pncli.emulator import (
 from pncli.emulator.faults import DESTRUCTIVE
 from pncli.errors import ConfigError, PncliError
 from pncli.plant.params import load_rig
+from pncli.protocol.codec import DecodeError, StreamDecoder, encode
+from pncli.protocol.messages import (
+    NO_SEQ, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault, FaultFlag, Hello, HelloAck, HelloAckFlag,
+    Sample, Status, StatusCode,
+)
 
 RIG = load_rig()
 

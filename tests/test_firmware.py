@@ -17,6 +17,12 @@ import pytest
 
 from emulator_process import EmulatorProcess
 from pncli.backends.serial import SerialBackend
+from pncli.backends.sim import SimBackend
+from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
+from pncli.emulator import firmware_build as fb
+from pncli.experiments.registry import get_experiment
+from pncli.experiments.runner import RunOptions, run_experiment
+from pncli.plant.params import load_rig
 from pncli.protocol.cobs import cobs_decode, cobs_encode, CobsError
 from pncli.protocol.codec import StreamDecoder, encode
 from pncli.protocol.crc import crc16_ccitt_false
@@ -25,12 +31,6 @@ from pncli.protocol.messages import (
     NO_SEQ, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault, FaultFlag, Hello, HelloAck,
     HelloAckFlag, Sample, Status, StatusCode,
 )
-from pncli.backends.sim import SimBackend
-from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
-from pncli.emulator import firmware_build as fb
-from pncli.experiments.registry import get_experiment
-from pncli.experiments.runner import RunOptions, run_experiment
-from pncli.plant.params import load_rig
 from pncli.recorder import open_record
 
 RIG = load_rig()

@@ -19,10 +19,10 @@ from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
 from pncli.errors import PncliError
+from pncli.kinematics.rotations import quat_to_matrix
 from pncli.recorder import TOPICS, Recorder, open_record, recover
 from pncli.recorder import metadata as md
 from pncli.recorder.recover import RECOVERED_REASON
-from pncli.kinematics.rotations import quat_to_matrix
 from pncli.recorder.topics import SPEC, array_length
 from pncli.recorder.writer import DEFAULT_CHUNK_SIZE
 

@@ -16,9 +16,9 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from pncli.app.cli_recorder import COMMANDS
 from pncli.errors import PncliError
 from pncli.recorder import Recorder, open_record
-from pncli.app.cli_recorder import COMMANDS
 from pncli.recorder.replay import TIMELINE, send
 from pncli.recorder.scene import (geometry_from_metadata, hemisphere_wire, leg_segments,
                                   pose_track)

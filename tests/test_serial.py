@@ -16,15 +16,15 @@ import pytest
 import serial
 from click.testing import CliRunner
 
+from pncli.app.cli_serial import calibrate_sensors
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend, load_calibration, open_serial_backend
-from pncli.app.cli_serial import calibrate_sensors
-from pncli.protocol.messages import DeviceState, FaultFlag
 from pncli.backends.sim import SimBackend
 from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
 from pncli.emulator.faults import DESTRUCTIVE
 from pncli.errors import PncliError
 from pncli.plant.params import load_rig
+from pncli.protocol.messages import DeviceState, FaultFlag
 
 RIG = load_rig()
 T = 0.01

@@ -23,14 +23,14 @@ import pytest
 from emulator_process import EmulatorProcess
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend
-from pncli.protocol.codec import StreamDecoder
-from pncli.protocol.messages import (PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm,
-                                            Hello, HelloAck, Sample, Status, StatusCode)
 from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
 from pncli.errors import ConfigError, DeviceFault
 from pncli.experiments.registry import get_experiment
 from pncli.experiments.runner import RunOptions, run_experiment
 from pncli.plant.params import load_rig
+from pncli.protocol.codec import StreamDecoder
+from pncli.protocol.messages import (PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm,
+                                            Hello, HelloAck, Sample, Status, StatusCode)
 from pncli.recorder import open_record
 
 RIG = load_rig()

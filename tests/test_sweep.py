@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 
 from pncli.app.cli import main
-from pncli.errors import PncliError
 from pncli.app.sweep.grid import parse_values, resolve_name
+from pncli.errors import PncliError
 
 
 def run_cli(args, capsys):

@@ -18,7 +18,13 @@ import click
 from pncli import __version__
 from pncli.app.cli_common import (SEED, Progress, common_run_options, emit_json, execute_run, exit_code_of,
                               progress_factory, report_run, sweep_exit_code)
+from pncli.app.cli_estimation import identify, run_force_estimation
+from pncli.app.cli_fitrig import fit_rig_command
+from pncli.app.cli_recorder import COMMANDS
+from pncli.app.cli_serial import COMMANDS as SCOMMANDS
+from pncli.config.schema import build
 from pncli.errors import PncliError
+from pncli.validate import check_figure_dir, check_scheduler_url, make_dir
 
 __all__ = ["main", "cli"]
 
@@ -224,7 +230,6 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
     from pncli.app.sweep import Grid, parse_grid_arg, resolve_name, run_sweep
     from pncli.app.sweep.grid import load_plan
     from pncli.app.sweep.run import check_sweep_out, validate_points
-    from pncli.validate import check_scheduler_url
     if experiment.endswith(".toml"):
         experiment, plan_grids = load_plan(experiment)
         grids = tuple(plan_grids) + tuple(grids)
@@ -270,7 +275,6 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
 def _experiment_of_record(log):
     """The record at ``log`` and its experiment object rebuilt from the record alone."""
     import tomllib
-    from pncli.config.schema import build
     from pncli.experiments.base import ExperimentFile
     from pncli.experiments.registry import get_experiment
     from pncli.recorder import open_record
@@ -313,7 +317,6 @@ def plot(log, out, fig_format, dpi):
     the same figures; the figures a run writes are made by this same code.
     """
     from pncli.plotting.style import output
-    from pncli.validate import check_figure_dir, make_dir
     if out is not None:
         check_figure_dir(out)
     path, rd, exp = _experiment_of_record(log)
@@ -366,7 +369,6 @@ def compare(log_a, log_b, out, as_json, fig_format, dpi):
     import inspect
     from pncli.experiments.compare import compare_summary
     from pncli.plotting.style import output
-    from pncli.validate import check_figure_dir, make_dir
     check_figure_dir(out)
     pa, ra, ea = _experiment_of_record(log_a)
     pb, rb, eb = _experiment_of_record(log_b)
@@ -410,10 +412,6 @@ def compare(log_a, log_b, out, as_json, fig_format, dpi):
 def _register_commands():
     """The commands the sub-packages contribute.  An ImportError here is a broken install
     and propagates: a sub-command never silently disappears."""
-    from pncli.app.cli_serial import COMMANDS as SCOMMANDS
-    from pncli.app.cli_estimation import identify, run_force_estimation
-    from pncli.app.cli_fitrig import fit_rig_command
-    from pncli.app.cli_recorder import COMMANDS
     for c in COMMANDS:
         cli.add_command(c)
     cli.add_command(identify)

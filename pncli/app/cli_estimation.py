@@ -18,6 +18,7 @@ import click
 
 from pncli.app.cli_common import common_run_options, execute_run, report_run
 from pncli.errors import PncliError
+from pncli.validate import check_output_file
 
 __all__ = ["identify", "run_force_estimation", "save_from_summary"]
 
@@ -37,7 +38,6 @@ def _check_save_path(save) -> Path | None:
     """Refuse an unusable ``--save`` target before anything runs."""
     if save is None:
         return None
-    from pncli.validate import check_output_file
     p = Path(save)
     if p.is_dir():
         raise PncliError(f"--save {p}: is a directory; give a file path (e.g. {p / 'calibration.toml'})")

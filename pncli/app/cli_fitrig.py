@@ -7,7 +7,9 @@ from pathlib import Path
 
 import click
 
+from pncli.config.presets import resolve_rig
 from pncli.errors import PncliError
+from pncli.validate import check_output_file, check_scheduler_url
 
 __all__ = ["fit_rig_command"]
 
@@ -57,10 +59,8 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
     named and kept at their prior.  Exit 0 when the fitted rig reproduces every record
     (fitted and held out) at least as well as the start rig, 1 otherwise.
     """
-    from pncli.config.presets import resolve_rig
     from pncli.fitrig.params import parse_names
     from pncli.plant.params import load_rig
-    from pncli.validate import check_output_file, check_scheduler_url
 
     if horizon_s < 0 or horizon_s > 600:
         raise PncliError(f"--horizon {horizon_s:g}: must be within 0..600 s")

@@ -16,9 +16,10 @@ import json
 
 import click
 
-from pncli.errors import PncliError
+from pncli.errors import PncliError, RunFault
 from pncli.recorder.reader import open_record
 from pncli.recorder.runs import list_runs, resolve_record
+from pncli.validate import check_figure_dir, check_output_file
 
 __all__ = ["replay_command", "logs_group", "recover_command", "export_command", "info_command", "COMMANDS"]
 
@@ -66,7 +67,6 @@ def replay_command(log, spawn, connect, save, speed, start_s, end_s, topics):
     if connect is not None and not connect.startswith(("rerun://", "rerun+http://", "rerun+https://")):
         raise PncliError(f"--connect {connect!r}: not a viewer address; use rerun+http://HOST:PORT/proxy")
     if save is not None:
-        from pncli.validate import check_output_file
         check_output_file(save, "--save")   # before rerun opens a sink (and warns at exit)
         if not str(save).endswith(".rrd"):
             raise PncliError(f"--save {save}: the file must end in .rrd")
@@ -112,7 +112,6 @@ def logs_group(ctx, logs_dir, as_json):
 def recover_command(log, out):
     """Finalise the record LOG whose writer died (status "interrupted")."""
     from pncli.recorder.recover import recover
-    from pncli.validate import check_figure_dir, check_output_file
     path = resolve_record(log)
     if out is not None:
         check_output_file(out, "--out")
@@ -126,7 +125,6 @@ def recover_command(log, out):
     try:
         target = recover(path, out)
     except OSError as exc:
-        from pncli.errors import RunFault
         raise RunFault(f"cannot write the recovered record {out or str(path) + ' (in place)'}: "
                        f"{exc.strerror or exc}; nothing changed (give --out FILE on a disk with room)") from None
     rd2 = open_record(target)
@@ -147,7 +145,6 @@ def export_command(log, fmt, out_dir, names, start_s, end_s, topics, as_json):
     """Export the topics of the record LOG as one table per topic (units in the column
     names, and as Parquet field metadata)."""
     from pncli.recorder.export import export_record
-    from pncli.validate import check_figure_dir
     path = resolve_record(log)
     out = out_dir if out_dir is not None else path.parent / "export"
     check_figure_dir(out)

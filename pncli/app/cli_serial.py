@@ -18,10 +18,11 @@ import click
 
 from pncli.backends.base import LinkLost
 from pncli.backends.serial.calibrate import collect_rest_counts, offsets_from_rest
-from pncli.protocol.calibration import save_calibration
 from pncli.backends.serial.host import open_serial_backend
-from pncli.protocol.rt import request_realtime
 from pncli.errors import PncliError
+from pncli.protocol.calibration import save_calibration
+from pncli.protocol.rt import request_realtime
+from pncli.validate import atomic_write_text, check_output_file, check_timeout_s, read_input_text
 
 __all__ = ["emulate", "calibrate_sensors", "open_serial_backend", "COMMANDS"]
 
@@ -65,7 +66,6 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
                                 load_fault_plan, parse_host_port)
     from pncli.plant.params import load_rig
 
-    from pncli.validate import check_output_file
     if use_pty and tcp:
         raise click.UsageError("--pty and --tcp are exclusive")
     # outputs checked now, not at the first fault or at Ctrl-C
@@ -144,7 +144,6 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
             logf.close()
         _err("emulator stats: " + json.dumps(stats))
         if stats_path:
-            from pncli.validate import atomic_write_text
             try:
                 atomic_write_text(stats_path, json.dumps(stats, indent=2))
             except OSError as e:
@@ -168,11 +167,9 @@ def calibrate_sensors(port, out_path, samples, base_path, timeout_s):
     Vent the rig (no run active), let it come to rest on its retracted stops and touch
     nothing.  The device stays DISARMED throughout.
     """
-    from pncli.validate import check_output_file, check_timeout_s
     check_timeout_s(timeout_s, "--timeout", max_s=60.0)
     check_output_file(out_path, "--out")   # before the samples are collected
     if base_path is not None:
-        from pncli.validate import read_input_text
         read_input_text(base_path, "--calibration")
     backend = open_serial_backend(port, base_path, timeout_s=timeout_s, arm_on_command=False)
     try:

@@ -11,14 +11,22 @@ import json
 from pathlib import Path
 
 
-from pncli.experiments.registry import RUN_ALL_ORDER
+from pncli.app.cli_common import execute_run, exit_code_of, sweep_exit_code, worst_exit_code
+from pncli.app.cli_estimation import save_from_summary
+from pncli.app.sweep import Grid, parse_grid_arg, resolve_name, run_sweep
+from pncli.app.sweep.grid import load_plan
+from pncli.app.sweep.run import validate_points
+from pncli.experiments.base import experiments_dir
+from pncli.experiments.registry import RUN_ALL_ORDER, RUN_ALL_SWEEPS, get_experiment
+from pncli.experiments.runner import RunOptions, prepare_run
+from pncli.kinematics import StewartGeometry
+from pncli.plant.params import load_rig
+from pncli.validate import atomic_write_text, check_output_dir, claim_new_dir, claim_run_dir
 
 __all__ = ["run_all", "report_rows"]
 
 
 def _geometry_rows(rig_path=None) -> tuple[list[str], list[dict]]:
-    from pncli.kinematics import StewartGeometry
-    from pncli.plant.params import load_rig
     r = load_rig(rig_path)
     s = StewartGeometry(r.geometry, r.cylinder.stroke_m).summary()
     rows, checks = [], []
@@ -152,13 +160,6 @@ def run_all(kw: dict, as_json: bool) -> dict:
     later run that estimates forces.  Writes ``report.md`` and ``summary.json``.
     """
     import time
-    from pncli.experiments.base import experiments_dir
-    from pncli.experiments.registry import RUN_ALL_SWEEPS, get_experiment
-    from pncli.app.sweep import Grid, parse_grid_arg, resolve_name
-    from pncli.app.sweep.grid import load_plan
-    from pncli.experiments.runner import RunOptions, prepare_run
-    from pncli.app.sweep.run import validate_points
-    from pncli.validate import check_output_dir, claim_new_dir, claim_run_dir
     t0 = time.perf_counter()
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     # every input first: nothing is created on bad input
@@ -190,9 +191,6 @@ def run_all(kw: dict, as_json: bool) -> dict:
 
 def _run_all_in(root: Path, stamp: str, plans, kw: dict, as_json: bool, t0: float) -> dict:
     import time
-    from pncli.app.cli_common import execute_run, exit_code_of, sweep_exit_code, worst_exit_code
-    from pncli.app.cli_estimation import save_from_summary
-    from pncli.app.sweep import run_sweep
     cal_path = root / "calibration.toml"
     summaries = []
     for label, name, overrides, uses_cal in RUN_ALL_ORDER:
@@ -242,7 +240,6 @@ def _run_all_in(root: Path, stamp: str, plans, kw: dict, as_json: bool, t0: floa
         if sw["figure"]:
             lines += [f"![sweep]({_rel(sw['figure'], root)})", ""]
     report = root / "report.md"
-    from pncli.validate import atomic_write_text
     atomic_write_text(report, "\n".join(lines) + "\n")
     # the experiments' runs and the report's checks decide; the sweeps are reported rows of the
     # report (a point that stopped for safety, K_d = 1 N/mm beyond the stroke, or a K_d the checks

@@ -5,7 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from pncli.config.presets import preset_paths
 from pncli.config.schema import build, load_toml, param
+from pncli.errors import ConfigError
 
 __all__ = ["ControllerParams", "load_controller", "default_controller_path", "AXES"]
 
@@ -53,7 +55,6 @@ class ControllerParams:
                                                   "forward beyond the m_n that C2 supplies (docs/control.md)")
 
     def validate(self, where: str):
-        from pncli.errors import ConfigError
         for nm in ("wn_rad_per_s", "zeta"):
             if len(getattr(self, nm)) != 6:
                 raise ConfigError(f"{where}: '{nm}' needs 6 entries ({', '.join(AXES)})")
@@ -63,7 +64,6 @@ class ControllerParams:
 
 def default_controller_path() -> Path:
     """The default rig preset's controller file."""
-    from pncli.config.presets import preset_paths
     return preset_paths().controller
 
 

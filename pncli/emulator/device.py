@@ -22,14 +22,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pncli.plant.params import RigParams
+from pncli.plant.rig import SimulatedRig, warm_up
 from pncli.protocol.calibration import Calibration
 from pncli.protocol.codec import BadLength, DecodeError
 from pncli.protocol.messages import (
     DUTY_FULL_SCALE, NO_SEQ, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault,
     FaultFlag, Hello, HelloAck, HelloAckFlag, Message, MsgType, Sample, Status, StatusCode,
 )
-from pncli.plant.params import RigParams
-from pncli.plant.rig import SimulatedRig, warm_up
 
 __all__ = ["DeviceCalibration", "DeviceModel", "WATCHDOG_TICKS"]
 

@@ -53,6 +53,7 @@ from pathlib import Path
 
 from pncli.config.schema import load_toml
 from pncli.errors import ConfigError
+from pncli.protocol.messages import MsgType, StatusCode
 
 __all__ = ["FRAME_FAULTS", "EVENT_KINDS", "FaultEvent", "FaultPlan", "FaultRecord", "FaultInjector",
            "load_fault_plan"]
@@ -89,7 +90,6 @@ class FaultPlan:
     refuse_arm: str | None = None
 
     def __post_init__(self):
-        from pncli.protocol.messages import MsgType, StatusCode
         for k, v in self.drop_first.items():
             if k not in MsgType.__members__:
                 raise ConfigError(f"fault plan: drop_first: unknown message '{k}' "

@@ -25,10 +25,6 @@ import time
 
 import numpy as np
 
-from pncli.protocol.codec import MAX_FRAME_BYTES, DecodeError, decode_frame, encode
-from pncli.protocol.messages import (
-    DUTY_FULL_SCALE, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Sample, Status, StatusCode,
-)
 from pncli.emulator.device import WATCHDOG_TICKS, DeviceCalibration
 from pncli.emulator.faults import FaultInjector, FaultPlan
 from pncli.emulator.firmware_build import build_host_library
@@ -36,6 +32,10 @@ from pncli.emulator.runner import Emulator
 from pncli.emulator.transport import Transport, TransportClosed
 from pncli.plant.params import RigParams
 from pncli.plant.rig import SimulatedRig, warm_up
+from pncli.protocol.codec import MAX_FRAME_BYTES, DecodeError, decode_frame, encode
+from pncli.protocol.messages import (
+    DUTY_FULL_SCALE, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Sample, Status, StatusCode,
+)
 
 __all__ = ["FirmwareDevice", "FirmwareEmulator", "FwConfig", "FwInfo"]
 

@@ -30,12 +30,13 @@ import time
 
 import numpy as np
 
-from pncli.protocol.codec import DecodeError, StreamDecoder, encode
-from pncli.protocol.messages import Arm, Command, DeviceState, Sample, StatusCode
-from pncli.protocol.stats import LatencyRecorder
 from pncli.emulator.device import DeviceModel
 from pncli.emulator.faults import FRAME_FAULTS, FaultInjector, FaultPlan
 from pncli.emulator.transport import Transport, TransportClosed
+from pncli.plant.rig import SimulatedRig
+from pncli.protocol.codec import DecodeError, StreamDecoder, encode
+from pncli.protocol.messages import Arm, Command, DeviceState, Sample, StatusCode
+from pncli.protocol.stats import LatencyRecorder
 
 __all__ = ["Emulator", "MODES"]
 
@@ -140,7 +141,6 @@ class Emulator:
     # -- clocks ------------------------------------------------------------------------------------
     def _warm_up(self) -> None:
         """Run a throw-away plant once so JIT loading does not delay the first real ticks."""
-        from pncli.plant.rig import SimulatedRig
         rig = SimulatedRig(self.device.rig, seed=0)
         rig.measure()
         rig.step(np.full(6, 0.5))

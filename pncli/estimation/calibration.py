@@ -23,9 +23,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
 from pncli.config.schema import load_toml
 from pncli.errors import PncliError
+from pncli.estimation.impedance import model_eq17
+from pncli.validate import atomic_write_text
 
 __all__ = ["resolve_calibration", "FORMAT", "LINKS", "Calibration", "geometry_fingerprint", "controller_fingerprint",
            "load_calibration", "save_calibration", "model_calibration"]
@@ -175,7 +178,6 @@ def load_calibration(path, geometry, cp=None) -> Calibration:
 
 def save_calibration(path, cal: Calibration) -> Path:
     """Write ``cal`` as TOML to ``path`` atomically (temporary file, then rename)."""
-    import tomli_w
     p = Path(path)
     doc = {
         "format": FORMAT,
@@ -193,14 +195,12 @@ def save_calibration(path, cal: Calibration) -> Path:
     head = ("# pncli link-impedance calibration: Eq. 17, I_mp = K_i (1 + T_2 s)^2 / (s (1 + T_1 s)),\n"
             "# identified by `pncli identify --save` (docs/identify.md). Load with --calibration PATH.\n"
             "# K_i in N/m, T_2 and T_1 in s. The fingerprints tie it to one geometry and controller.\n")
-    from pncli.validate import atomic_write_text
     atomic_write_text(p, head + tomli_w.dumps(doc))
     return p
 
 
 def model_calibration(cp, geometry, fmin_hz: float, fmax_hz: float, T1_s: float) -> Calibration:
     """Eq. 17 fitted to Eq. 4 of controller ``cp`` over the band (used without ``--calibration``)."""
-    from pncli.estimation.impedance import model_eq17
     fit = model_eq17(cp, fmin_hz, fmax_hz, T1_s)
     return Calibration(K_i=fit.K_i, T2_s=fit.T2_s, T1_s=fit.T1_s, source="model", fmin_hz=fmin_hz,
                        fmax_hz=fmax_hz, fit_rms_db=fit.rms_db, fit_rms_deg=fit.rms_deg,

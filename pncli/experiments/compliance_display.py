@@ -23,6 +23,8 @@ from pncli.compliance.contact import ContactEstimator
 from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, compliance_matrix, unit_vector
 from pncli.config.schema import param
 from pncli.errors import PncliError, RunAborted
+from pncli.estimation.calibration import resolve_calibration
+from pncli.estimation.link_force import Eq17Filter
 from pncli.experiments.base import Check, Experiment, LinkChecks
 from pncli.experiments.phases import (DisplayLawParams, lift_reference, require_identified_calibration, use_reference_model,
                                      use_servo_compensation)
@@ -93,7 +95,6 @@ class ComplianceDisplay(Experiment):
 
     def validate(self, ctx) -> None:
         p = self.p
-        from pncli.estimation.calibration import resolve_calibration
         self._cal = resolve_calibration(ctx.calibration_path, ctx.geometry, ctx.cp)
         ctx.calibration = self._cal.to_dict()
         use_reference_model(ctx, p.wn_rad_per_s, p.zeta, self.file.path)
@@ -121,7 +122,6 @@ class ComplianceDisplay(Experiment):
         s = ctx.session
         first = s.first()
         lift = lift_reference(ctx.geometry.forward(first.rod_m).h, p.lift_s)
-        from pncli.estimation.link_force import Eq17Filter
         cp = ctx.cp
         cal = self._cal
         eq3 = Eq17Filter(cal.K_i, cal.T2_s, cal.T1_s, cp.period_s)   # Eq. 3 with the calibration's Eq. 17
@@ -236,5 +236,5 @@ class ComplianceDisplay(Experiment):
         return metrics, checks
 
     def figures(self, reader, out_dir: Path, others=()):
-        from pncli.plotting.compliance import plot_fig10
+        from pncli.plotting.compliance import plot_fig10  # matplotlib (slow to import): on the first figure
         return plot_fig10(self._data(reader), self.p, self.t_push, Path(out_dir), reader.metadata.get("run", {}))

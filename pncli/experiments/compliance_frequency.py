@@ -18,6 +18,7 @@ from pncli.compliance.frequency import r_model
 from pncli.compliance.stiffness import STIFFNESS_RULES, axis_stiffness, compliance_matrix
 from pncli.config.schema import param
 from pncli.errors import PncliError
+from pncli.estimation.calibration import resolve_calibration
 from pncli.experiments.base import Check, Experiment, LinkChecks
 from pncli.experiments.phases import (DisplayLawParams, lift_reference, require_identified_calibration, use_reference_model,
                                      use_servo_compensation)
@@ -68,7 +69,6 @@ class ComplianceFrequency(Experiment):
         p = self.p
         use_reference_model(ctx, p.wn_rad_per_s, p.zeta, self.file.path)
         require_identified_calibration(ctx, p.servo_compensation, self.file.path)
-        from pncli.estimation.calibration import resolve_calibration
         ctx.calibration = resolve_calibration(ctx.calibration_path, ctx.geometry, ctx.cp).to_dict()
         for a in p.axes:
             if a not in _DIRS:
@@ -202,7 +202,7 @@ class ComplianceFrequency(Experiment):
         return metrics, checks
 
     def figures(self, reader, out_dir: Path, others=()):
-        from pncli.plotting.style import legend_outside, measured_on, new_figure, save
+        from pncli.plotting.style import legend_outside, measured_on, new_figure, save  # matplotlib (slow to import): on the first figure
         meas = self._measured(reader)
         f = np.logspace(-2, np.log10(5.0), 300)
         model, K = self._model(reader, f)

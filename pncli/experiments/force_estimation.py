@@ -209,6 +209,6 @@ class ForceEstimation(Experiment):
         return metrics, checks
 
     def figures(self, reader, out_dir: Path):
-        from pncli.plotting.fig9 import plot_fig9b
+        from pncli.plotting.fig9 import plot_fig9b  # matplotlib (slow to import): on the first figure
         return [plot_fig9b(self.segments(reader), Path(out_dir), reader.metadata.get("run", {}),
                            reader.metadata.get("calibration", {}), self.p.link)]

@@ -265,7 +265,7 @@ class Identify(Experiment):
         return m, checks
 
     def figures(self, reader, out_dir: Path):
-        from pncli.plotting.fig9 import plot_fig9a
+        from pncli.plotting.fig9 import plot_fig9a  # matplotlib (slow to import): on the first figure
         r = self.identify(reader)
         return [plot_fig9a(r, Path(out_dir), reader.metadata.get("run", {}), self.p)]
 

@@ -61,7 +61,7 @@ class OpenLoop(Experiment):
                 "pressure_max_Pa": float(pr.max())}, []
 
     def figures(self, reader, out_dir: Path):
-        from pncli.plotting.style import legend_outside, new_figure, save
+        from pncli.plotting.style import legend_outside, new_figure, save  # matplotlib (slow to import): on the first figure
         s = reader.table("/sensors")
         t = s["t_s"].to_numpy()
         rods = reader.array("/sensors", "rod_m") * 1e3

@@ -26,16 +26,24 @@ import numpy as np
 
 from pncli import __version__
 from pncli.backends.base import SAFE_DUTIES, LinkLost
+from pncli.backends.serial import open_serial_backend
+from pncli.backends.sim import SimBackend
 from pncli.config.presets import resolve_rig
+from pncli.config.schema import load_toml
 from pncli.control.params import ControllerParams, load_controller
 from pncli.control.position import PositionController
-from pncli.errors import PncliError, RunAborted, exit_code_of
+from pncli.errors import PncliError, RunAborted, RunFault, exit_code_of
 from pncli.experiments.base import experiments_dir, load_experiment_file
 from pncli.experiments.link import link_checks
 from pncli.experiments.session import Session
 from pncli.experiments.signals import interrupt_reason, terminate_as_interrupt
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant.params import load_rig
+from pncli.recorder import Recorder, open_record
+from pncli.recorder.metadata import provenance
+from pncli.validate import (
+    atomic_write_text, check_output_dir, claim_new_dir, claim_run_dir, is_disk_full, read_input_text,
+)
 
 __all__ = ["RunOptions", "RunContext", "PreparedRun", "prepare_run", "run_experiment", "new_run_dir", "git_revision",
            "MAX_RUN_S"]
@@ -119,8 +127,8 @@ def _open_viewer(opts: RunOptions, rig, geometry, name: str):
         return None
     if len(asked) > 1:
         raise PncliError("use only one of --view, --view-connect, --view-save")
-    from pncli.recorder.live import open_live_view
-    from pncli.recorder.scene import Geometry
+    from pncli.recorder.live import open_live_view  # rerun (~2 s): only with --view
+    from pncli.recorder.scene import Geometry  # with --view only
     geom = Geometry(geometry.base + [0, 0, geometry.centre_height_m], geometry.plat, geometry.centre_height_m,
                     float(rig.platform.shell_radius_m), np.zeros(3))
     try:
@@ -132,15 +140,10 @@ def _open_viewer(opts: RunOptions, rig, geometry, name: str):
 
 def _make_backend(opts: RunOptions, rig):
     if opts.backend == "sim":
-        from pncli.backends.sim import SimBackend
         return SimBackend(rig, seed=opts.seed, initial="vented")
     if opts.backend == "serial":
         if not opts.port:
             raise PncliError("--backend serial needs --port (a device path or socket://host:port)")
-        try:
-            from pncli.backends.serial import open_serial_backend
-        except ImportError as exc:  # pragma: no cover
-            raise PncliError(f"serial backend unavailable: {exc}") from None
         return open_serial_backend(opts.port, opts.sensor_calibration)
     raise PncliError(f"unknown backend {opts.backend!r}; allowed: sim, serial")
 
@@ -201,7 +204,6 @@ def prepare_run(exp_cls, opts: RunOptions, check_out: bool = True) -> PreparedRu
     Raises :class:`PncliError` (exit 2) on bad input; creates nothing.  ``pncli sweep``
     calls it for every point before its cluster starts.
     """
-    from pncli.validate import check_output_dir, read_input_text
     if opts.backend not in ("sim", "serial"):
         raise PncliError(f"unknown backend {opts.backend!r}; allowed: sim, serial")
     if opts.backend == "serial" and not opts.port:
@@ -220,7 +222,6 @@ def prepare_run(exp_cls, opts: RunOptions, check_out: bool = True) -> PreparedRu
     if opts.calibration:
         # read (and check) here, whether or not the experiment uses it: nothing exists yet
         attachments["calibration.toml"] = read_input_text(opts.calibration, "--calibration")
-        from pncli.config.schema import load_toml
         load_toml(opts.calibration)
     if opts.sensor_calibration:
         read_input_text(opts.sensor_calibration, "--sensor-calibration")
@@ -250,7 +251,6 @@ MAX_RUN_S = 3600.0
 
 
 def _claim(opts: RunOptions, name: str):
-    from pncli.validate import claim_new_dir, claim_run_dir
     if opts.out is not None:
         return claim_run_dir(opts.out, "--out", force=opts.force)
     return claim_new_dir(opts.logs_dir, name)
@@ -301,10 +301,6 @@ def _run_experiment(exp_cls, opts: RunOptions, progress_factory, term) -> dict:
 
 
 def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, term) -> dict:
-    from pncli.recorder import Recorder, open_record
-    from pncli.errors import RunFault
-    from pncli.validate import is_disk_full
-    from pncli.recorder.metadata import provenance
     exp, ctx, efile, cfg_path = prep.exp, prep.ctx, prep.efile, prep.cfg_path
     opts, rig, cp, geometry = ctx.opts, ctx.rig, ctx.cp, ctx.geometry
     foxglove_at, viewer = prep.foxglove_at, prep.viewer
@@ -477,7 +473,7 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
     try:
         if status == "completed" and reader is not None:
             # the same messages the analysis read: the figures need no second pass over the file
-            from pncli.plotting.style import output
+            from pncli.plotting.style import output  # matplotlib (slow to import): on the first figure
             with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"), \
                     output(opts.fig_format, opts.dpi):
                 warnings.simplefilter("ignore", RuntimeWarning)
@@ -508,7 +504,6 @@ def _remove_quiet(p: Path) -> None:
 
 def _finish_after_write_failure(rec, run_dir: Path, rec_path: Path, name: str, opts, t_end: float):
     """The record could not be written (a full disk): the run stopped at the first failure."""
-    from pncli.errors import RunFault
     try:
         rec.finish(status="aborted", reason=f"record write failed: {rec.write_failure}")
     except Exception:  # noqa: BLE001 - the writer has failed: the file stays as written
@@ -527,6 +522,5 @@ def _finish_after_write_failure(rec, run_dir: Path, rec_path: Path, name: str, o
 
 def _write_summary(run_dir: Path, summary: dict) -> None:
     """``summary.json``, written atomically (a full disk leaves none, never a truncated one)."""
-    from pncli.validate import atomic_write_text
     text = json.dumps(_finite(json.loads(json.dumps(summary, default=_json_default))), indent=2)
     atomic_write_text(Path(run_dir) / "summary.json", text + "\n")

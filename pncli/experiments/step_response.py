@@ -152,7 +152,7 @@ class StepResponse(Experiment):
     def figures(self, reader, out_dir: Path, others=(), label=None):
         """Fig. 8 from the record; ``others`` = ``[(label, reader)]`` overlays further runs,
         ``label`` names this one."""
-        from pncli.plotting.step_response import plot_fig8
+        from pncli.plotting.step_response import plot_fig8  # matplotlib (slow to import): on the first figure
         segs_o = [(lab, self._segments(rd)) for lab, rd in others]
         return plot_fig8(self._segments(reader), self.p, Path(out_dir), reader.metadata.get("run", {}),
                          segs_o, prefix="compare_" if others else "", label=label)

@@ -42,7 +42,7 @@ from scipy.optimize import least_squares
 from pncli.errors import PncliError
 from pncli.fitrig.params import bounds, get_value, with_values
 from pncli.fitrig.records import FitRecord
-from pncli.fitrig.simulate import ReplayOptions, rest_offsets, residual, sensor_sigma
+from pncli.fitrig.simulate import ReplayOptions, residual, rest_offsets, sensor_sigma, simulate_record
 from pncli.plant.params import RigParams
 
 __all__ = ["FitConfig", "FitResult", "Evaluator", "fit_rig", "fit_core", "check_priors", "identifiability", "record_residual", "rms_report"]
@@ -373,7 +373,6 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None, warm_ev=None) -> Fit
 
 def rms_report(rig: RigParams, records: list[FitRecord], opts: ReplayOptions, sigma=None, offsets_rig=None) -> list[dict]:
     """Per record: RMS of the rod (m) and pressure (Pa) errors and of the weighted residual (sigmas)."""
-    from pncli.fitrig.simulate import simulate_record
     sigma = sensor_sigma(rig) if sigma is None else sigma
     out = []
     for rec in records:

@@ -17,6 +17,7 @@ import numpy as np
 from pncli.fitrig.fit import FitResult
 from pncli.fitrig.params import PARAMETERS
 from pncli.plant.params import RigParams
+from pncli.validate import atomic_write_text
 
 __all__ = ["write_rig_toml", "rig_toml_text", "record_figure"]
 
@@ -83,7 +84,6 @@ def rig_toml_text(start_text: str, fitted: RigParams, res: FitResult, records: l
 
 
 def write_rig_toml(path, start_path, fitted: RigParams, res: FitResult, records: list[str]) -> Path:
-    from pncli.validate import atomic_write_text
     text = rig_toml_text(Path(start_path).read_text(), fitted, res, records)
     atomic_write_text(path, text)
     return Path(path)
@@ -91,7 +91,7 @@ def write_rig_toml(path, start_path, fitted: RigParams, res: FitResult, records:
 
 def record_figure(rec, before, after, path, title: str) -> str:
     """Recorded rods and pressures of links a and d against the simulation before and after the fit."""
-    from pncli.plotting.style import new_figure, save
+    from pncli.plotting.style import new_figure, save  # matplotlib (slow to import): on the first figure
 
     t = np.arange(rec.n) * rec.period_s
     fig, axs = new_figure(2, 2, w=9.0, h_per_row=2.2, sharex=True)

@@ -20,6 +20,7 @@ import numpy as np
 
 from pncli.errors import PncliError
 from pncli.plant.params import RigParams
+from pncli.recorder.reader import open_record
 
 __all__ = ["FitRecord", "load_fit_record", "check_geometry"]
 
@@ -87,7 +88,6 @@ def check_geometry(rec_rig: dict | None, rig: RigParams, path) -> None:
 
 def load_fit_record(path, rig: RigParams) -> FitRecord:
     """Read ``path`` for fitting ``rig``; a record the fit cannot replay is a PncliError."""
-    from pncli.recorder.reader import open_record
 
     p = Path(path)
     if not p.is_file():

@@ -24,6 +24,7 @@ import numpy as np
 from pncli.errors import SimulationDiverged
 from pncli.fitrig.records import FitRecord
 from pncli.plant.params import RigParams
+from pncli.plant.rig import SimulatedRig
 
 __all__ = ["ReplayOptions", "horizon", "sensor_sigma", "rest_offsets", "simulate_record", "residual", "Prediction"]
 
@@ -75,7 +76,6 @@ def rest_offsets(rec: FitRecord, rig: RigParams) -> tuple[np.ndarray, np.ndarray
     zeros when the record has none."""
     if rec.rest <= 0:
         return np.zeros(6), np.zeros(6)
-    from pncli.plant.rig import SimulatedRig
     sim = SimulatedRig(rig, seed=0, initial="vented")
     rods, prs = [], []
     for j in range(rec.rest):
@@ -90,7 +90,6 @@ def rest_offsets(rec: FitRecord, rig: RigParams) -> tuple[np.ndarray, np.ndarray
 def simulate_record(rig: RigParams, rec: FitRecord, opts: ReplayOptions = ReplayOptions(),
                     offsets=None) -> Prediction:
     """Replay ``rec``'s duties (and link forces) on ``rig``: rods and gauge pressures at every sample."""
-    from pncli.plant.rig import SimulatedRig
 
     n = rec.n
     off_r, off_p = rest_offsets(rec, rig) if offsets is None else offsets

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pncli.experiments.registry import get_experiment
+from pncli.experiments.runner import RunOptions, run_experiment
 from pncli.fitrig.fit import FitConfig, check_priors, fit_core
 from pncli.fitrig.params import PARAMETERS, get_value
 from pncli.plant.params import RigParams, load_rig
@@ -45,8 +47,6 @@ def rig_to_toml(rig: RigParams) -> str:
 
 def identify_metrics(rig: RigParams, seed: int = 0) -> dict:
     """Run ``pncli identify`` on the simulator with ``rig`` (in a temporary folder); its metrics."""
-    from pncli.experiments.registry import get_experiment
-    from pncli.experiments.runner import RunOptions, run_experiment
     with tempfile.TemporaryDirectory(prefix="pncli-fit-target-") as d:
         p = Path(d) / "rig.toml"
         p.write_text(rig_to_toml(rig))

@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 __all__ = ["RPY_SEQUENCE", "rpy_rotation", "rpy_to_matrix", "rpy_to_quat", "quat_of_rpy", "quat_to_matrix",
            "quat_from_x_to"]
@@ -28,8 +27,12 @@ __all__ = ["RPY_SEQUENCE", "rpy_rotation", "rpy_to_matrix", "rpy_to_quat", "quat
 RPY_SEQUENCE = "xyz"
 
 
-def rpy_rotation(roll, pitch, yaw) -> Rotation:
-    """The rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` (angles in rad, scalars or arrays of one shape)."""
+def rpy_rotation(roll, pitch, yaw):
+    """The rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` (angles in rad, scalars or arrays of one shape).
+
+    Returns a :class:`scipy.spatial.transform.Rotation`.
+    """
+    from scipy.spatial.transform import Rotation  # scipy.spatial is slow to import; the record writer needs none
     return Rotation.from_euler(RPY_SEQUENCE, np.stack(np.broadcast_arrays(roll, pitch, yaw), axis=-1))
 
 

@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pncli.protocol.messages import HelloAck, Sample
 from pncli.config.schema import load_toml
 from pncli.errors import ConfigError
+from pncli.protocol.messages import HelloAck, Sample
 
 __all__ = ["Calibration", "load_calibration", "save_calibration"]
 

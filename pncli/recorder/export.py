@@ -34,8 +34,8 @@ def topic_file_stem(topic: str) -> str:
 
 
 def _write_parquet(df, units: dict, topic: str, path: Path) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    import pyarrow as pa  # pyarrow: only for --format parquet
+    import pyarrow.parquet as pq  # pyarrow: only for --format parquet
     table = pa.Table.from_pandas(df, preserve_index=False)
     fields = [f.with_metadata({"unit": units.get(f.name, "")}) for f in table.schema]
     meta = dict(table.schema.metadata or {})

@@ -26,9 +26,9 @@ from collections import deque
 import numpy as np
 import rerun as rr
 
+from pncli.kinematics.rotations import rpy_to_quat
 from pncli.recorder.replay import (_FORCE_COLOURS, _HAND_COLOURS, _HAND_UNITS, _LEG_COLOURS, LINKS,
                                    TIMELINE, blueprint, legs_columns, scene_static)
-from pncli.kinematics.rotations import rpy_to_quat
 from pncli.recorder.scene import PoseTrack, leg_segments
 
 __all__ = ["LiveView", "open_live_view"]

@@ -50,10 +50,10 @@ from pathlib import Path
 import numpy as np
 
 from pncli import __version__
+from pncli.kinematics.rotations import quat_from_x_to
 from pncli.recorder import fox_scene
 from pncli.recorder import metadata as md
 from pncli.recorder import wire
-from pncli.kinematics.rotations import quat_from_x_to
 from pncli.recorder.scene import geometry_from_metadata
 from pncli.recorder.schemas import TYPES, topic_type
 from pncli.recorder.topics import array_length

@@ -8,6 +8,7 @@ import math
 from dataclasses import dataclass
 
 
+from pncli.config.schema import load_toml
 from pncli.errors import PncliError
 
 __all__ = ["Grid", "parse_values", "parse_grid_arg", "resolve_name", "load_plan"]
@@ -79,7 +80,6 @@ class Grid:
 
 def load_plan(path) -> tuple[str, list[str]]:
     """A sweep plan file: ``[sweep] experiment = NAME`` and ``[grid] NAME = "VALUES"``."""
-    from pncli.config.schema import load_toml
     raw = load_toml(path)
     exp = raw.get("sweep", {}).get("experiment")
     grid = raw.get("grid", {})

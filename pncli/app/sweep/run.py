@@ -17,8 +17,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from pncli.errors import PncliError
 from pncli.app.sweep.grid import Grid
+from pncli.errors import PncliError
+from pncli.experiments.registry import get_experiment
+from pncli.experiments.runner import RunOptions, prepare_run, run_experiment
+from pncli.validate import atomic_write_text, check_output_dir, claim_new_dir, claim_run_dir
 
 __all__ = ["SweepResult", "run_sweep", "run_point", "validate_points", "check_sweep_out"]
 
@@ -27,8 +30,6 @@ def validate_points(experiment: str, grid: Grid, seed: int = 0, config: str | No
                     calibration: str | None = None, backend: str = "sim", rig: str | None = None) -> None:
     """Check every point of ``grid`` as its run would (schema, bounds, the experiment's
     own checks) before a cluster or a folder exists; :class:`PncliError` names the point."""
-    from pncli.experiments.registry import get_experiment
-    from pncli.experiments.runner import RunOptions, prepare_run
     cls = get_experiment(experiment)
     for pt in grid.points():
         try:
@@ -42,7 +43,6 @@ def validate_points(experiment: str, grid: Grid, seed: int = 0, config: str | No
 
 def check_sweep_out(out, experiment: str) -> Path:
     """A sweep's ``--out``: new, or the folder of an earlier sweep of ``experiment`` (resumed)."""
-    from pncli.validate import check_output_dir
     p = check_output_dir(out, "--out", resume_marker="sweep.json")
     sj = p / "sweep.json"
     if sj.is_file():
@@ -58,8 +58,6 @@ def check_sweep_out(out, experiment: str) -> Path:
 def run_point(experiment: str, overrides: dict, out: str, seed: int, config: str | None,
               calibration: str | None = None, rig: str | None = None) -> dict:
     """Worker task: one experiment run (in a worker process); never raises."""
-    from pncli.experiments.registry import get_experiment
-    from pncli.experiments.runner import RunOptions, run_experiment
     t0 = time.perf_counter()
     try:
         # the sweep owns its point folders: a point left unfinished by a killed sweep is redone
@@ -94,7 +92,7 @@ class SweepResult:
 
 
 def _connect(scheduler: str | None, workers: int | None):
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client, LocalCluster  # dask (~0.5 s): only when a cluster is used
     if scheduler:
         try:
             return Client(scheduler, timeout="4s"), None
@@ -115,7 +113,6 @@ def run_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | No
     ``out`` None: a new folder ``<logs_dir>/<time>-sweep-<experiment>[-N]``.  The folder is
     created (and locked for the sweep's lifetime) only once the cluster is reachable.
     """
-    from pncli.validate import claim_new_dir, claim_run_dir
     points = grid.points()
     todo, done = [], []
     for pt in points:
@@ -156,7 +153,7 @@ def _run_claimed(experiment, grid, out, points, todo, done, results, client, clu
                  calibration, progress, rig=None) -> SweepResult:
     if todo:
         try:
-            from dask.distributed import as_completed
+            from dask.distributed import as_completed  # dask (~0.5 s): only when a cluster is used
             futs = {client.submit(run_point, experiment, pt, str(out / Grid.point_id(pt)), seed, config,
                                   str(calibration) if calibration else None, rig, pure=False, key=f"pncli-{experiment}-{Grid.point_id(pt)}-{time.time_ns()}"): pt
                     for pt in todo}
@@ -191,7 +188,6 @@ def _run_claimed(experiment, grid, out, points, todo, done, results, client, clu
     pq = out / "sweep.parquet"
     table.to_parquet(pq)
     fig = _figure(table, names, out, experiment)
-    from pncli.validate import atomic_write_text
     atomic_write_text(out / "sweep.json", json.dumps({"experiment": experiment, "grid": grid.axes,
                                                       "points": len(points), "ran": len(todo),
                                                       "skipped": len(done), "parquet": str(pq),
@@ -211,8 +207,7 @@ def _metric_columns(table: pd.DataFrame, names) -> list[str]:
 
 
 def _figure(table: pd.DataFrame, names, out: Path, experiment: str):
-    from pncli.experiments.registry import get_experiment
-    from pncli.plotting.style import new_figure, save
+    from pncli.plotting.style import new_figure, save  # matplotlib (slow to import): on the first figure
     cols = _metric_columns(table, names)
     wanted = getattr(get_experiment(experiment), "sweep_metrics", None)
     if wanted:

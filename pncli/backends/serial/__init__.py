@@ -7,7 +7,7 @@ each command), :mod:`.host` (:class:`SerialBackend`).  The click commands are in
 :mod:`pncli.app`.
 """
 
-from pncli.protocol.calibration import Calibration, load_calibration, save_calibration
 from pncli.backends.serial.host import SerialBackend, open_serial_backend
+from pncli.protocol.calibration import Calibration, load_calibration, save_calibration
 
 __all__ = ["SerialBackend", "open_serial_backend", "Calibration", "load_calibration", "save_calibration"]

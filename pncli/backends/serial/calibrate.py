@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from pncli.backends.base import SAFE_DUTIES
+from pncli.errors import PncliError
 from pncli.protocol.calibration import Calibration
 from pncli.protocol.messages import DeviceState, FaultFlag
-from pncli.errors import PncliError
 
 __all__ = ["collect_rest_counts", "offsets_from_rest", "MAX_POT_SPREAD", "MAX_PRESSURE_SPREAD",
            "MAX_FORCE_SPREAD"]

@@ -31,16 +31,16 @@ import numpy as np
 import serial
 
 from pncli.backends.base import Backend, LinkLost
+from pncli.backends.serial.ledger import CommandLedger
+from pncli.backends.serial.port import DEFAULT_BAUDRATE, open_port
+from pncli.errors import DeviceFault, PncliError
 from pncli.protocol.calibration import Calibration, load_calibration
 from pncli.protocol.codec import BadLength, DecodeError, StreamDecoder, encode
 from pncli.protocol.messages import (
     DUTY_FULL_SCALE, NO_SEQ, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault,
     FaultFlag, Hello, HelloAck, HelloAckFlag, MsgType, Sample, Status, StatusCode,
 )
-from pncli.backends.serial.ledger import CommandLedger
-from pncli.backends.serial.port import DEFAULT_BAUDRATE, open_port
 from pncli.protocol.stats import LatencyRecorder
-from pncli.errors import DeviceFault, PncliError
 from pncli.samples import AppliedCommand, SensorSample
 
 __all__ = ["SerialBackend", "open_serial_backend"]
