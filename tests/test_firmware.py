@@ -348,7 +348,8 @@ class _FakeTransport:
 
 
 def test_firmware_in_the_loop_passes_a_long_run_without_delimiter_on_as_one_bad_frame(fwlib):
-    from pncli.emulator.firmware import FirmwareDevice, FirmwareEmulator
+    from pncli.emulator.firmware import FirmwareDevice
+    from pncli.emulator.firmware_loop import FirmwareEmulator
     tr = _FakeTransport()
     emu = FirmwareEmulator(FirmwareDevice(RIG, lockstep=True, library=fwlib), tr, mode="lockstep")
     emu._tick_if_due(0.0)
@@ -387,7 +388,8 @@ def test_firmware_realtime_clock_runs_every_late_tick_and_flags_overrun(fwlib):
 # -- firmware in the loop: the serial host against the C firmware ------------------------------------
 @contextlib.contextmanager
 def fw_emulator(lib, mode="lockstep", plan=None, seed=7, tcp=False):
-    from pncli.emulator.firmware import FirmwareDevice, FirmwareEmulator
+    from pncli.emulator.firmware import FirmwareDevice
+    from pncli.emulator.firmware_loop import FirmwareEmulator
     dev = FirmwareDevice(RIG, seed=seed, lockstep=(mode == "lockstep"), library=lib,
                          protocol_version=plan.protocol_version if plan else None,
                          schema_hash=plan.schema_hash if plan else None)
@@ -451,7 +453,8 @@ def test_step_response_over_serial_against_the_firmware_equals_the_python_emulat
             tr = PtyTransport()
             emu = Emulator(dev, tr, mode="lockstep").start()
         else:
-            from pncli.emulator.firmware import FirmwareDevice, FirmwareEmulator
+            from pncli.emulator.firmware import FirmwareDevice
+            from pncli.emulator.firmware_loop import FirmwareEmulator
             dev = FirmwareDevice(RIG, seed=0, lockstep=True, library=fwlib)
             tr = PtyTransport()
             emu = FirmwareEmulator(dev, tr, mode="lockstep").start()

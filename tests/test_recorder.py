@@ -508,7 +508,7 @@ def test_tick_writer_equals_the_protobuf_runtime(data):
     """One call of a tick writer over every pncli topic: each message parses into what the
     protobuf runtime builds from the same values (usual values encoded in place, the
     others by the topic's general encoder)."""
-    from pncli.recorder import wire
+    from pncli.recorder import wire_tick
     from pncli.recorder.schemas import TYPES
     from pncli.recorder.writer import CODECS
     t = data.draw(st.floats(0.0, 1e6))
@@ -517,7 +517,7 @@ def test_tick_writer_equals_the_protobuf_runtime(data):
     parts = [(topic, CODECS[topic], tuple(fields), [0, lambda d, ns, out=got[topic]: out.append((d, ns))],
               None) for topic, (fields, _) in drawn.items()]
     last = [0]
-    wire.tick_writer(parts, last)(t, *(tuple(fields.values()) for fields, _ in drawn.values()))
+    wire_tick.tick_writer(parts, last)(t, *(tuple(fields.values()) for fields, _ in drawn.values()))
     for topic, (_, plain) in drawn.items():
         cls = TYPES[topic].cls
         (d, ns), = got[topic]

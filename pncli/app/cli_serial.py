@@ -90,7 +90,8 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
               protocol_version=plan.protocol_version if plan else None,
               schema_hash=plan.schema_hash if plan else None)
     if firmware:
-        from pncli.emulator.firmware import FirmwareDevice, FirmwareEmulator
+        from pncli.emulator.firmware import FirmwareDevice
+        from pncli.emulator.firmware_loop import FirmwareEmulator
         try:
             device = FirmwareDevice(rig, boot_seed=random.getrandbits(32), **kw)  # builds firmware/ (cached)
         except BaseException:

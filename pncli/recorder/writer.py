@@ -53,7 +53,7 @@ from pncli import __version__
 from pncli.kinematics.rotations import quat_from_x_to
 from pncli.recorder import fox_scene
 from pncli.recorder import metadata as md
-from pncli.recorder import wire
+from pncli.recorder import wire, wire_tick
 from pncli.recorder.scene import geometry_from_metadata
 from pncli.recorder.schemas import TYPES, topic_type
 from pncli.recorder.topics import array_length
@@ -408,7 +408,7 @@ class Recorder:
         """
         parts = [(topic, self._tick_codec(topic), tuple(names), self._slot(topic),
                   partial(self._open, topic)) for topic, names in messages]
-        write = wire.tick_writer(parts, self._last, self._origin_ns)
+        write = wire_tick.tick_writer(parts, self._last, self._origin_ns)
         topics = [topic for topic, _ in messages]
         if self._legs is None or "/tf" not in topics:
             return write
