@@ -9,6 +9,7 @@ device, 3 stopped for safety or by a fault, 130 interrupted.
 
 from __future__ import annotations
 
+import errno
 import sys
 
 import click
@@ -73,8 +74,8 @@ def geometry(rig, fit, as_json):
     SI units: translational entries are dimensionless, rotational ones m^2/rad^2 (the
     paper prints mm^2).  The centre's height is above the base joint plane.
     """
-    from pncli.kinematics.geometry import StewartGeometry, fit_geometry_to_eq9
-    from pncli.plant.params import load_rig
+    from pncli.kinematics.geometry import StewartGeometry, fit_geometry_to_eq9  # slow (numba): on use, so `pncli --help` is fast
+    from pncli.plant.params import load_rig  # slow (numba): on use, so `pncli --help` is fast
     r = load_rig(rig)
     if fit:
         g, cost = fit_geometry_to_eq9()
@@ -178,7 +179,7 @@ def run_all(as_json, **kw):
     identify runs first and saves the calibration that force-estimation, the compliance
     display (K_d = 5 and 2 N/mm) and compliance-frequency then use.
     """
-    from pncli.app.report import run_all as _run_all
+    from pncli.app.report import run_all as _run_all  # slow (numba): on use, so `pncli --help` is fast
     combined = _run_all(kw, as_json)
     if as_json:
         _emit_json(combined)
@@ -224,10 +225,10 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
     Results: sweep.parquet (one row per point: parameters, metrics, checks, record) and
     sweep.png (a line per metric for one parameter, a map for two).
     """
-    from pncli.experiments.registry import get_experiment
-    from pncli.app.sweep import Grid, parse_grid_arg, resolve_name, run_sweep
-    from pncli.app.sweep.grid import load_plan
-    from pncli.app.sweep.run import check_sweep_out, validate_points
+    from pncli.experiments.registry import get_experiment  # slow (numba): on use, so `pncli --help` is fast
+    from pncli.app.sweep import Grid, parse_grid_arg, resolve_name, run_sweep  # slow (numba): on use, so `pncli --help` is fast
+    from pncli.app.sweep.grid import load_plan  # slow (numba): on use, so `pncli --help` is fast
+    from pncli.app.sweep.run import check_sweep_out, validate_points  # slow (numba): on use, so `pncli --help` is fast
     if experiment.endswith(".toml"):
         experiment, plan_grids = load_plan(experiment)
         grids = tuple(plan_grids) + tuple(grids)
@@ -306,7 +307,6 @@ def main(argv=None) -> None:
         click.echo(f"error: {_one_line(e)}", err=True)
         sys.exit(e.exit_code)
     except OSError as e:  # the environment (a full or read-only disk) outside a run's own handling
-        import errno
         where = f" ({e.filename})" if getattr(e, "filename", None) else ""
         click.echo(f"error: {e.strerror or e}{where}", err=True)
         sys.exit(3 if e.errno in (errno.ENOSPC, errno.EDQUOT) else 2)

@@ -92,8 +92,8 @@ def progress_factory(label):
 
 def execute_run(name, as_json, overrides=None, **kw) -> dict:
     """Run experiment ``name`` under the run contract with the common options ``kw``."""
-    from pncli.experiments.registry import get_experiment
-    from pncli.experiments.runner import RunOptions, run_experiment
+    from pncli.experiments.registry import get_experiment  # slow (numba): on use, so `pncli --help` is fast
+    from pncli.experiments.runner import RunOptions, run_experiment  # slow (numba): on use, so `pncli --help` is fast
     cls = get_experiment(name)
     opts = RunOptions(experiment=name, config=kw.get("config"), overrides=overrides or {},
                       backend=kw.get("backend", "sim"), port=kw.get("port"), seed=kw.get("seed", 0),

@@ -54,7 +54,7 @@ def save_from_summary(summary: dict, path: Path, coherence_min: float) -> Path:
     Refuses (:class:`PncliError`, nothing written) when the run did not complete or
     the coherence over the calibration band is not above ``coherence_min``.
     """
-    from pncli.estimation.calibration import Calibration, save_calibration
+    from pncli.estimation.calibration import Calibration, save_calibration  # slow (numba): on use, so `pncli --help` is fast
     if summary.get("status") != "completed":
         raise PncliError(f"identify did not complete ({summary.get('reason', '')}); calibration not saved")
     m = summary["metrics"]
@@ -88,13 +88,13 @@ def identify(link, fmin_hz, fmax_hz, save, as_json, **kw):
     the Eq. 17 fitted over the calibration band (fmin .. cal_fmax_hz) for later runs'
     --calibration.
     """
-    from pncli.experiments.identify import Identify
+    from pncli.experiments.identify import Identify  # slow (numba): on use, so `pncli --help` is fast
     _check_link(link)
     path = _check_save_path(save)
     overrides = {k: v for k, v in (("link", link), ("fmin_hz", fmin_hz), ("fmax_hz", fmax_hz)) if v is not None}
     summary = _execute(Identify, as_json, overrides, **kw)
     if path is not None and summary.get("status") == "completed":
-        from pncli.experiments.base import experiments_dir, load_experiment_file
+        from pncli.experiments.base import experiments_dir, load_experiment_file  # slow (numba): on use, so `pncli --help` is fast
         cfg = Path(kw["config"]) if kw.get("config") else experiments_dir() / "identify.toml"
         thr = float(load_experiment_file(cfg, Identify.Params, overrides, Identify.Checks).checks["coherence_min"])
         summary["calibration"] = str(save_from_summary(summary, path, thr))
@@ -108,7 +108,7 @@ def identify(link, fmin_hz, fmax_hz, save, as_json, **kw):
 @common_run_options
 def run_force_estimation(link, as_json, **kw):
     """Fig. 9(b): force on a link by Eq. 3 against the force sensor (push-release, 1 Hz sine)."""
-    from pncli.experiments.force_estimation import ForceEstimation
+    from pncli.experiments.force_estimation import ForceEstimation  # slow (numba): on use, so `pncli --help` is fast
     _check_link(link)
     overrides = {"link": link} if link is not None else {}
     report_run(_execute(ForceEstimation, as_json, overrides, **kw), as_json)

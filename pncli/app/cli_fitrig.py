@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -59,8 +60,8 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
     named and kept at their prior.  Exit 0 when the fitted rig reproduces every record
     (fitted and held out) at least as well as the start rig, 1 otherwise.
     """
-    from pncli.fitrig.params import parse_names
-    from pncli.plant.params import load_rig
+    from pncli.fitrig.params import parse_names  # slow (numba): on use, so `pncli --help` is fast
+    from pncli.plant.params import load_rig  # slow (numba): on use, so `pncli --help` is fast
 
     if horizon_s < 0 or horizon_s > 600:
         raise PncliError(f"--horizon {horizon_s:g}: must be within 0..600 s")
@@ -69,14 +70,14 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
     if target:
         if logs or held_out:
             raise PncliError("--target paper fits the paper's numbers; give no LOG and no --validate")
-        from pncli.fitrig.target import fit_paper_target
+        from pncli.fitrig.target import fit_paper_target  # slow (numba): on use, so `pncli --help` is fast
         names = parse_names(params) if params else ("mass", "viscous")
         check_output_file(out, "--out")
         if scheduler is not None:
             check_scheduler_url(scheduler)
         client = cluster = None
         if workers != 0 or scheduler:
-            from pncli.app.sweep.run import _connect
+            from pncli.app.sweep.run import _connect  # slow (numba): on use, so `pncli --help` is fast
             client, cluster = _connect(scheduler, workers)
         try:
             res = fit_paper_target(rig0, names, client=client, log=_log(as_json), max_nfev=max_nfev)
@@ -85,7 +86,7 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
                 client.close()
             if cluster is not None:
                 cluster.close()
-        from pncli.fitrig.output import write_rig_toml
+        from pncli.fitrig.output import write_rig_toml  # slow (numba): on use, so `pncli --help` is fast
         write_rig_toml(out, choice.rig, res["fit"].rig, res["fit"], ["the paper's Eq. 17 (K_i 460 N/m, T_2 0.047 s)"])
         res["rig_file"] = str(out)
         _print_target(res, as_json)
@@ -96,20 +97,20 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
     if scheduler is not None:
         check_scheduler_url(scheduler)
     check_output_file(out, "--out")
-    from pncli.fitrig.records import load_fit_record
+    from pncli.fitrig.records import load_fit_record  # slow (numba): on use, so `pncli --help` is fast
     paths = [_resolve_log(p) for p in logs]
     vpaths = [_resolve_log(p) for p in held_out]
     records = [load_fit_record(p, rig0) for p in paths]
     validation = [load_fit_record(p, rig0) for p in vpaths]
-    from pncli.fitrig.fit import FitConfig, fit_rig, rms_report
-    from pncli.fitrig.output import record_figure, write_rig_toml
-    from pncli.fitrig.simulate import ReplayOptions, rest_offsets, simulate_record, sensor_sigma
+    from pncli.fitrig.fit import FitConfig, fit_rig, rms_report  # slow (numba): on use, so `pncli --help` is fast
+    from pncli.fitrig.output import record_figure, write_rig_toml  # slow (numba): on use, so `pncli --help` is fast
+    from pncli.fitrig.simulate import ReplayOptions, rest_offsets, simulate_record, sensor_sigma  # slow (numba): on use, so `pncli --help` is fast
     opts = ReplayOptions(horizon_s=horizon_s)
     cfg = FitConfig(names=names, opts=opts, max_nfev=max_nfev)
     say = _log(as_json)
     client = cluster = None
     if workers != 0 or scheduler:
-        from pncli.app.sweep.run import _connect
+        from pncli.app.sweep.run import _connect  # slow (numba): on use, so `pncli --help` is fast
         client, cluster = _connect(scheduler, workers)
     try:
         res = fit_rig(records, rig0, cfg, client=client, log=say)
@@ -118,7 +119,6 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
             client.close()
         if cluster is not None:
             cluster.close()
-    import dataclasses
     fitted = dataclasses.replace(res.rig, name=f"{rig0.name}-fitted")
     labels = [r.label for r in records]
     outp = write_rig_toml(out, choice.rig, fitted, res, labels)
@@ -151,7 +151,7 @@ def fit_rig_command(logs, params, rig, out, held_out, horizon_s, target, workers
 
 
 def _print_fit(s: dict) -> None:
-    from pncli.fitrig.params import PARAMETERS
+    from pncli.fitrig.params import PARAMETERS  # slow (numba): on use, so `pncli --help` is fast
     click.echo(f"{'parameter':22s} {'prior':>11s} {'fitted':>11s} {'s.e.':>7s} {'resol.':>7s}  unit")
     for n in s["parameters"]:
         u = PARAMETERS[n].unit

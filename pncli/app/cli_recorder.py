@@ -17,7 +17,11 @@ import json
 import click
 
 from pncli.errors import PncliError, RunFault
+from pncli.recorder.export import export_record
+from pncli.recorder.info import format_info, record_info
+from pncli.recorder.metadata import to_jsonable
 from pncli.recorder.reader import open_record
+from pncli.recorder.recover import recover
 from pncli.recorder.runs import list_runs, resolve_record
 from pncli.validate import check_figure_dir, check_output_file
 
@@ -111,7 +115,6 @@ def logs_group(ctx, logs_dir, as_json):
               help="Write the recovered record here (default: in place, original kept as *.truncated).")
 def recover_command(log, out):
     """Finalise the record LOG whose writer died (status "interrupted")."""
-    from pncli.recorder.recover import recover
     path = resolve_record(log)
     if out is not None:
         check_output_file(out, "--out")
@@ -144,7 +147,6 @@ def recover_command(log, out):
 def export_command(log, fmt, out_dir, names, start_s, end_s, topics, as_json):
     """Export the topics of the record LOG as one table per topic (units in the column
     names, and as Parquet field metadata)."""
-    from pncli.recorder.export import export_record
     path = resolve_record(log)
     out = out_dir if out_dir is not None else path.parent / "export"
     check_figure_dir(out)
@@ -166,8 +168,6 @@ def info_command(log, as_json):
     """What the record LOG holds: topics (schema, count, rate), time range, the run's
     metadata (experiment, backend, rig, seed, version, git sha and dirty flag,
     dependency versions, command line) and its checks."""
-    from pncli.recorder.info import format_info, record_info
-    from pncli.recorder.metadata import to_jsonable
     info = record_info(_open(log))
     if as_json:
         click.echo(json.dumps(to_jsonable(info), indent=2))

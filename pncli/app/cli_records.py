@@ -7,6 +7,7 @@ same figures, made by the same code as the run's own.
 
 from __future__ import annotations
 
+import inspect
 import json
 import tomllib
 from pathlib import Path
@@ -15,6 +16,9 @@ import click
 
 from pncli.config.schema import build
 from pncli.errors import PncliError
+from pncli.recorder import open_record
+from pncli.recorder.metadata import to_jsonable
+from pncli.recorder.runs import resolve_record
 from pncli.validate import check_figure_dir, make_dir
 
 __all__ = ["plot", "compare", "COMMANDS"]
@@ -22,10 +26,8 @@ __all__ = ["plot", "compare", "COMMANDS"]
 
 def _experiment_of_record(log):
     """The record at ``log`` and its experiment object rebuilt from the record alone."""
-    from pncli.experiments.base import ExperimentFile
-    from pncli.experiments.registry import get_experiment
-    from pncli.recorder import open_record
-    from pncli.recorder.runs import resolve_record
+    from pncli.experiments.base import ExperimentFile  # slow (numba): on use, so `pncli --help` is fast
+    from pncli.experiments.registry import get_experiment  # slow (numba): on use, so `pncli --help` is fast
     path = resolve_record(log)
     rd = open_record(path)
     if rd.truncated:
@@ -63,7 +65,7 @@ def plot(log, out, fig_format, dpi):
     LOG is a record.mcap or its run folder.  A hardware run and a simulated run give
     the same figures; the figures a run writes are made by this same code.
     """
-    from pncli.plotting.style import output
+    from pncli.plotting.style import output  # matplotlib: on the first figure
     if out is not None:
         check_figure_dir(out)
     path, rd, exp = _experiment_of_record(log)
@@ -113,9 +115,8 @@ def _figures(exp, rd, out_dir, log, **kw):
 def compare(log_a, log_b, out, as_json, fig_format, dpi):
     """Two runs of the same experiment (say sim against rig): both runs' metrics and checks,
     their differences (B - A), and overlay figures where the experiment has them."""
-    import inspect
-    from pncli.experiments.compare import compare_summary
-    from pncli.plotting.style import output
+    from pncli.experiments.compare import compare_summary  # slow (numba): on use, so `pncli --help` is fast
+    from pncli.plotting.style import output  # matplotlib: on the first figure
     check_figure_dir(out)
     pa, ra, ea = _experiment_of_record(log_a)
     pb, rb, eb = _experiment_of_record(log_b)
@@ -136,7 +137,6 @@ def compare(log_a, log_b, out, as_json, fig_format, dpi):
             figs = [str(f) for f in _figures(ea, ra, Path(out), log_a, others=[(label_b, rb)], **kw)]
     doc["figures"] = figs
     if as_json:
-        from pncli.recorder.metadata import to_jsonable
         click.echo(json.dumps(to_jsonable(doc), indent=2))
         return
     click.echo(f"A: {label_a} ({pa})")

@@ -62,9 +62,9 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
     Line 1 of stdout is the port to give the host (a /dev/pts path or a socket://
     URL); faults and the final statistics go to stderr.
     """
-    from pncli.emulator import (DeviceModel, Emulator, FaultInjector, PtyTransport, TcpTransport,
+    from pncli.emulator import (DeviceModel, Emulator, FaultInjector, PtyTransport, TcpTransport,  # slow (numba): on use, so `pncli --help` is fast
                                 load_fault_plan, parse_host_port)
-    from pncli.plant.params import load_rig
+    from pncli.plant.params import load_rig  # slow (numba): on use, so `pncli --help` is fast
 
     if use_pty and tcp:
         raise click.UsageError("--pty and --tcp are exclusive")
@@ -90,8 +90,8 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
               protocol_version=plan.protocol_version if plan else None,
               schema_hash=plan.schema_hash if plan else None)
     if firmware:
-        from pncli.emulator.firmware import FirmwareDevice
-        from pncli.emulator.firmware_loop import FirmwareEmulator
+        from pncli.emulator.firmware import FirmwareDevice  # slow (numba): on use, so `pncli --help` is fast
+        from pncli.emulator.firmware_loop import FirmwareEmulator  # slow (numba): on use, so `pncli --help` is fast
         try:
             device = FirmwareDevice(rig, boot_seed=random.getrandbits(32), **kw)  # builds firmware/ (cached)
         except BaseException:

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import time
 from pathlib import Path
-
 
 from pncli.app.cli_common import execute_run, exit_code_of, sweep_exit_code, worst_exit_code
 from pncli.app.cli_estimation import save_from_summary
@@ -159,7 +159,6 @@ def run_all(kw: dict, as_json: bool) -> dict:
     identify's calibration (saved to ``<run folder>/calibration.toml``) is passed to every
     later run that estimates forces.  Writes ``report.md`` and ``summary.json``.
     """
-    import time
     t0 = time.perf_counter()
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     # every input first: nothing is created on bad input
@@ -190,7 +189,6 @@ def run_all(kw: dict, as_json: bool) -> dict:
 
 
 def _run_all_in(root: Path, stamp: str, plans, kw: dict, as_json: bool, t0: float) -> dict:
-    import time
     cal_path = root / "calibration.toml"
     summaries = []
     for label, name, overrides, uses_cal in RUN_ALL_ORDER:
