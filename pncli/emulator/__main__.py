@@ -1,4 +1,8 @@
-"""``python -m pncli.emulator``: the ``emulate`` command without the main ``pncli`` group."""
+"""``python -m pncli.emulator``: the ``emulate`` command without the main ``pncli`` group.
+
+An entry point: it runs a command of :mod:`pncli.app`, the one import from below the app
+that climbs, declared as such in the import-linter contract (pyproject.toml).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,7 @@ import sys
 
 import click
 
+from pncli.app.cli_serial import emulate
 from pncli.errors import PncliError
 
 __all__ = ["main"]
@@ -13,7 +18,6 @@ __all__ = ["main"]
 
 def main(argv=None) -> int:
     """Run ``emulate``; a :class:`~pncli.errors.PncliError` prints ``error: ...`` and returns 2."""
-    from pncli.app.cli_serial import emulate
     try:
         emulate.main(args=argv, prog_name="python -m pncli.emulator", standalone_mode=False)
     except PncliError as e:
