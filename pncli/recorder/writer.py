@@ -27,36 +27,27 @@ no Python code (so no ``KeyboardInterrupt``) can run while the Rust writer updat
 its state: every message is written whole or not at all.
 
 See docs/record.md for the topics, the metadata records, the crash-safety rules and
-the cost.
+the cost.  The recorder is three rooms: this module (the file, the channels, finishing),
+:mod:`pncli.recorder.writer_log` (the logging methods, :class:`~pncli.recorder.writer_log.MessageLog`)
+and :mod:`pncli.recorder.writer_file` (signals, write failures, the file a crash leaves).
 """
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
-import json
-import logging
-import math
-import os
-import re
-import signal
-import struct
-import threading
 import time
-import weakref
-from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from pncli import __version__
-from pncli.kinematics.rotations import quat_from_x_to
 from pncli.recorder import fox_scene
 from pncli.recorder import metadata as md
-from pncli.recorder import wire, wire_tick
+from pncli.recorder import wire
 from pncli.recorder.scene import geometry_from_metadata
-from pncli.recorder.schemas import TYPES, topic_type
-from pncli.recorder.topics import array_length
+from pncli.recorder.schemas import topic_type
+from pncli.recorder.writer_file import _WATCH, _RecordFile, _signals_deferred
+from pncli.recorder.writer_log import CODECS, MessageLog
 
 __all__ = ["Recorder", "STATUSES", "RECORD_FORMAT", "DEFAULT_CHUNK_SIZE"]
 
@@ -71,7 +62,6 @@ LEGS_PERIOD_S = 0.04
 #: A ``/legs`` message is skipped while the pose moved by less than this since the
 #: last one: m (x, y, z), rad (roll, pitch, yaw); 0.1 mm and 0.06 deg do not show.
 LEGS_TOLERANCE = (1e-4, 1e-3)
-_LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 #: Uncompressed chunk size, bytes: a SIGKILL loses at most this much of the tail.
 DEFAULT_CHUNK_SIZE = 256 * 1024
 #: zstd level of the chunks (level 1: 1.4x faster than the default 3, 1 % larger files).
@@ -80,140 +70,10 @@ ZSTD_LEVEL = 1
 _MEDIA_TYPES = {".toml": "application/toml", ".json": "application/json",
                 ".txt": "text/plain", ".csv": "text/csv", ".md": "text/markdown"}
 
-#: Signals held back while the record is finalised (flush, summary, footer).
-_DEFERRED = (signal.SIGINT, signal.SIGTERM)
-
 _NDARRAY = np.ndarray
-_T_MAX = wire.T_MAX_S
 
 
-@contextlib.contextmanager
-def _signals_deferred():
-    """Hold back Python-level SIGINT/SIGTERM handlers until the block is done.
-
-    Python runs signal handlers in the main thread only, between bytecodes; inside the
-    block a handler that just notes the signal replaces the installed one, which is
-    called once the block is over (so ``KeyboardInterrupt`` is raised after it).  In
-    other threads there is nothing to defer.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    old = {}
-    for sig in _DEFERRED:
-        handler = signal.getsignal(sig)
-        if callable(handler):
-            old[sig] = signal.signal(sig, lambda signum, frame: caught.append(signum))
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-        for sig in dict.fromkeys(caught):
-            old[sig](sig, None)
-
-
-class _WriteFailureWatch(logging.Handler):
-    """Notes a failed write of the MCAP writer on every live :class:`Recorder`.
-
-    The Rust writer of ``foxglove-sdk`` does not raise from ``log``: a failed write
-    (a full disk) is reported once through Python's ``logging`` (logger ``foxglove``),
-    then every later message as ``AttemptedWriteAfterFailure``.  This handler turns the
-    first report into :attr:`Recorder.write_failure` (which the tick loop checks) and
-    keeps the thousands of repeats off the terminal; other warnings of the SDK go to
-    stderr as one ``warning:`` line each.
-    """
-
-    def __init__(self):
-        super().__init__(logging.WARNING)
-        self.recorders: weakref.WeakSet = weakref.WeakSet()
-
-    def emit(self, record) -> None:
-        try:
-            msg = record.getMessage()
-        except Exception:  # noqa: BLE001 - a logging handler must not raise
-            return
-        if "McapError" not in msg and "MCAP error" not in msg:
-            import sys
-            print(f"warning: foxglove: {msg}", file=sys.stderr)
-            return
-        if "AttemptedWriteAfterFailure" in msg:
-            why = "a write to the record failed"
-        else:
-            m = re.search(r"OSError\((\d+), '([^']*)'\)", msg)
-            why = f"{m.group(2)} (errno {m.group(1)})" if m else msg.split(":", 1)[-1].strip()[:200]
-        for rec in list(self.recorders):
-            if rec.write_failure is None and not rec.finished:
-                rec.write_failure = why
-
-
-_WATCH = _WriteFailureWatch()
-_FG_LOGGER = logging.getLogger("foxglove")
-_FG_LOGGER.addHandler(_WATCH)
-_FG_LOGGER.propagate = False
-
-
-def _bad_time(t_s) -> ValueError:
-    return ValueError(f"t_s must be finite and in [0, {_T_MAX:g}) s (device clock), got {t_s!r}")
-
-
-class _RecordFile:
-    """The record's file: an unbuffered ``io.FileIO`` handed to the MCAP writer.
-
-    :meth:`close` is what a crash does: nothing more reaches the file (its descriptor
-    is pointed at ``/dev/null``), which keeps what was written so far; the MCAP writer
-    may go on "writing" (e.g. a footer when it is garbage collected) into the void.
-    """
-
-    def __init__(self, path: Path):
-        self.raw = open(path, "wb", buffering=0)  # noqa: SIM115 - closed by finish/close
-
-    def fsync(self) -> None:
-        os.fsync(self.raw.fileno())
-
-    def close(self) -> None:
-        """Stop the record where it is (no footer, no summary), as if the writer died."""
-        if self.raw.closed:
-            return
-        null = os.open(os.devnull, os.O_WRONLY)
-        try:
-            os.dup2(null, self.raw.fileno())
-        finally:
-            os.close(null)
-
-    def finalised(self) -> None:
-        """Close the file after the MCAP writer finished it."""
-        try:
-            self.fsync()
-        except OSError:
-            pass
-        self.raw.close()
-
-
-class _RuntimeCodec:
-    """Fallback for a message the fast encoder does not handle: the protobuf runtime."""
-
-    def __init__(self, cls):
-        self.cls = cls
-
-    def encode(self, t_s, **fields) -> bytes:
-        if not 0.0 <= t_s < _T_MAX:
-            raise _bad_time(t_s)
-        for k, v in fields.items():  # upb copies lists much faster than numpy arrays
-            if isinstance(v, np.ndarray):
-                fields[k] = v.tolist()
-            elif isinstance(v, np.generic):
-                fields[k] = v.item()
-        return self.cls(t_s=float(t_s), **fields).SerializeToString()
-
-
-#: topic -> codec (``encode(t_s, **fields)``, see :class:`pncli.recorder.wire.FlatCodec`).
-CODECS = {topic: wire.flat_codec(tt.cls, {n: array_length(c) for n, _, c in tt.fields})
-          or _RuntimeCodec(tt.cls) for topic, tt in TYPES.items() if tt.fields}
-
-
-class Recorder:
+class Recorder(MessageLog):
     """Write one run to an MCAP file.
 
     Parameters
@@ -376,231 +236,6 @@ class Recorder:
         # after a call returns) cannot fall between them
         slot[0] += 1
         log(data, ns)
-
-    # -- logging ------------------------------------------------------------------
-    def tick_writer(self, messages):
-        """One function that logs several messages of one device time in one call.
-
-        For a loop that logs the same topics every tick: the time is checked once, the
-        values are passed as tuples (no dict, no lookup of the topic), and the
-        encoding of all the messages runs as one generated function.
-
-        Parameters
-        ----------
-        messages : sequence of (str, sequence of str)
-            Per message: a pncli topic or ``/tf``, and the names of the fields whose
-            values its tuple gives, in that order (``/tf``: ``("h",)``, the hand vector
-            of :meth:`log_pose`); the fields not named keep their default.
-
-        Returns
-        -------
-        function
-            ``write(t_s, *values)``: one value per message, the tuple of its fields'
-            values, or None to log nothing on that topic this time.  Values are checked
-            and converted as by :meth:`log` and taken at the call.  A bad value logs
-            nothing of the call and raises ``ValueError`` naming the topic.  Each
-            topic's channel is created at its first message.
-
-        Raises
-        ------
-        ValueError
-            Unknown topic or field, ``/contact``.
-        """
-        parts = [(topic, self._tick_codec(topic), tuple(names), self._slot(topic),
-                  partial(self._open, topic)) for topic, names in messages]
-        write = wire_tick.tick_writer(parts, self._last, self._origin_ns)
-        topics = [topic for topic, _ in messages]
-        if self._legs is None or "/tf" not in topics:
-            return write
-        return self._with_legs(write, topics.index("/tf"))
-
-    def _with_legs(self, write, i: int):
-        """``write`` followed, every :attr:`_legs_period_ns`, by ``/legs`` from the pose
-        of its ``i``-th message (``/tf``) when it moved by more than the legs' tolerance
-        since the last ``/legs`` (an entity stays drawn until replaced)."""
-        nxt, period, origin, encode = self._legs_next, self._legs_period_ns * 1e-9, self._origin_ns, self._legs.encode
-        put, last, ndarray = self._put, self._legs_last, np.ndarray
-        tol_m, tol_rad = self._legs_tolerance
-
-        def write_with_legs(t_s, *values):
-            write(t_s, *values)
-            if t_s >= nxt[0] and values[i] is not None:
-                nxt[0] = t_s + period - 1e-9
-                h = values[i][0]
-                x, y, z, a, b, c = h.tolist() if h.__class__ is ndarray else np.asarray(h, float).reshape(6).tolist()
-                p = last[0]
-                if p is not None and (abs(x - p[0]) < tol_m and abs(y - p[1]) < tol_m and abs(z - p[2]) < tol_m
-                                      and abs(a - p[3]) < tol_rad and abs(b - p[4]) < tol_rad
-                                      and abs(c - p[5]) < tol_rad):
-                    return  # not moved: the legs drawn last are still right
-                last[0] = (x, y, z, a, b, c)
-                ns = origin + round(t_s * 1e9)
-                put("/legs", ns, encode(ns, h))
-        write_with_legs.__doc__ = write.__doc__
-        return write_with_legs
-
-    def log(self, topic: str, t_s: float, **fields) -> None:
-        """Log one message on a pncli topic.
-
-        Parameters
-        ----------
-        topic : str
-            A topic of :data:`pncli.recorder.topics.SPEC` (not ``/tf`` or ``/contact``).
-        t_s : float
-            Device time, s; the message's ``log_time`` and ``publish_time`` and its
-            ``t_s`` field.
-        **fields
-            Field values by name (arrays as any sequence or numpy array).
-
-        Raises
-        ------
-        ValueError
-            Unknown topic or field, value of the wrong type, negative time.
-        """
-        if topic == "/events":  # a foxglove.Log: log("/events", t_s, text=..., level=...)
-            unknown = set(fields) - {"text", "level"}
-            if unknown or not isinstance(fields.get("text"), str):
-                raise ValueError(f"/events: fields text (str) and level, got {fields!r}")
-            self.event(t_s, **fields)
-            return
-        codec = CODECS.get(topic)
-        if codec is None:
-            if topic in TYPES:
-                raise ValueError(f"{topic} has a Foxglove schema; use log_pose / log_contact")
-            topic_type(topic)  # raises with the list of topics
-        try:
-            data = codec.encode(t_s, **fields)
-        except (TypeError, ValueError, OverflowError, struct.error) as e:
-            raise ValueError(f"{topic}: {e}") from None
-        self._put(topic, self._origin_ns + round(t_s * 1e9), data)
-
-    def log_pose(self, t_s: float, h) -> None:
-        """Log the platform pose on ``/tf`` (``foxglove.FrameTransform``, ``base`` -> ``platform``).
-
-        Parameters
-        ----------
-        t_s : float
-            Device time, s.
-        h : array_like, shape (6,)
-            Hand vector ``[x, y, z, roll, pitch, yaw]`` (m, rad); the translation is
-            ``[x, y, z + centre_height_m]``, the rotation ``Rz(yaw) Ry(pitch) Rx(roll)``.
-        """
-        write = self._pose
-        if write is None:
-            write = self._pose = self.tick_writer([("/tf", ("h",))])
-        write(t_s, (h,))
-
-    def log_contact(self, t_s: float, point_m, force_N) -> None:
-        """Log the finger contact on ``/contact`` as an arrow (``foxglove.SceneUpdate``).
-
-        The update holds one entity ``contact`` in frame ``base`` with one
-        ``ArrowPrimitive`` whose tip is at the contact point and which points along the
-        force (length ``|force| * arrow_m_per_N``).  The exact values are kept in the
-        entity's metadata under ``point_m`` and ``force_N`` (JSON lists).
-
-        Parameters
-        ----------
-        t_s : float
-            Device time, s.
-        point_m : array_like, shape (3,)
-            Contact point, base frame, m.
-        force_N : array_like, shape (3,)
-            Force applied to the platform, base frame, N.
-        """
-        try:
-            ok = 0.0 <= t_s < _T_MAX
-        except TypeError:
-            ok = False
-        if not ok:
-            raise _bad_time(t_s)
-        p = np.asarray(point_m, dtype=float).reshape(3)
-        f = np.asarray(force_N, dtype=float).reshape(3)
-        msg = self._contact
-        if msg is None:  # one message, built once, refilled for every contact
-            msg = self._contact = TYPES["/contact"].cls()
-            ent = msg.entities.add()
-            ent.frame_id = "base"
-            ent.id = "contact"
-            ent.metadata.add(key="point_m")
-            ent.metadata.add(key="force_N")
-            arrow = ent.arrows.add()
-            arrow.head_diameter = 0.004
-            arrow.shaft_diameter = 0.0015
-            arrow.color.r, arrow.color.g, arrow.color.b, arrow.color.a = 0.9, 0.15, 0.1, 1.0
-        ent = msg.entities[0]
-        ns = self._origin_ns + round(t_s * 1e9)
-        ent.timestamp.FromNanoseconds(ns)
-        ent.metadata[0].value = json.dumps(p.tolist())
-        ent.metadata[1].value = json.dumps(f.tolist())
-        px, py, pz = p.tolist()
-        fx, fy, fz = f.tolist()
-        scale = self.arrow_m_per_N
-        length = math.sqrt(fx * fx + fy * fy + fz * fz) * scale
-        arrow = ent.arrows[0]
-        pos = arrow.pose.position
-        pos.x, pos.y, pos.z = px - fx * scale, py - fy * scale, pz - fz * scale
-        ori = arrow.pose.orientation
-        ori.x, ori.y, ori.z, ori.w = quat_from_x_to(f).tolist()
-        head = min(0.3 * length, 0.004)
-        arrow.head_length = head
-        arrow.shaft_length = length - head
-        self._put("/contact", ns, msg.SerializeToString())
-
-    def event(self, t_s: float, text: str, level: str | None = None) -> None:
-        """Log a text event on ``/events`` as a ``foxglove.Log`` (phase change, warning, abort reason).
-
-        Parameters
-        ----------
-        t_s : float
-            Device time, s; the log time is the record's origin plus it, and the message
-            keeps it as ``file = "device_time_ms"``, ``line`` = device time in ms.
-        text : str
-            The message.
-        level : {"debug", "info", "warning", "error", "fatal"}, optional
-            Default ``warning`` for a text starting with ``aborted``, ``interrupted`` or
-            ``warning``, else ``info``.
-        """
-        try:
-            ok = 0.0 <= t_s < _T_MAX
-        except TypeError:
-            ok = False
-        if not ok:
-            raise _bad_time(t_s)
-        text = str(text)
-        if level is None:
-            level = "warning" if text.lower().startswith(("aborted", "interrupted", "warning")) else "info"
-        if level not in _LOG_LEVELS:
-            raise ValueError(f"level must be one of {', '.join(_LOG_LEVELS)}, got {level!r}")
-        ns = self._origin_ns + round(t_s * 1e9)
-        msg = TYPES["/events"].cls(level=_LOG_LEVELS[level], message=text, name="pncli",
-                                   file="device_time_ms", line=min(round(t_s * 1e3), 2**32 - 1))
-        msg.timestamp.FromNanoseconds(ns)
-        self._put("/events", ns, msg.SerializeToString())
-        for listener in self.event_listeners:
-            listener(t_s, text, level)
-
-    def serve(self, host: str = "127.0.0.1", port: int = 8765):
-        """Stream every message to Foxglove live as it is recorded (a WebSocket server on
-        the recorder's context: ``ws://host:port``).
-
-        A client that subscribes to ``/scene`` (written once, at the start) gets it again
-        (so the record then holds it once more).  The server stops at :meth:`finish`.
-
-        Returns
-        -------
-        foxglove.websocket.WebSocketServer
-        """
-        rec = self
-
-        class _Listener:
-            def on_subscribe(self, client, channel):
-                if channel.topic == "/scene" and rec._legs is not None and not rec.finished:
-                    ns = max(rec._last[0], rec._origin_ns)
-                    rec._put("/scene", ns, fox_scene.static_scene(rec._legs.geom, ns))
-
-        self._server = self._foxglove.start_server(name="pncli", host=host, port=int(port),
-                                                   context=self._context, server_listener=_Listener())
-        return self._server
 
     def flush(self) -> None:
         """Close the chunk being filled and hand it to the OS (costs compression ratio).
