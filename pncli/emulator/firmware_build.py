@@ -11,12 +11,14 @@
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import hashlib
 import os
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -212,8 +214,6 @@ def measure_tick_time(ticks: int = 100_000, cc: str | None = None) -> dict:
 
 def main(argv=None) -> int:
     """``python -m pncli.emulator.firmware_build [--cross] [--bench N]``: build and report."""
-    import argparse
-    import sys
     ap = argparse.ArgumentParser(prog="python -m pncli.emulator.firmware_build",
                                  description="Build the reference firmware for the host; optionally "
                                              "cross-compile it for Cortex-M4 and time its ticks.")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
+import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -54,7 +55,6 @@ def geometry_fingerprint(geometry) -> str:
 
 def rig_fingerprint(rig) -> str:
     """A short hash of every simulated-rig parameter (a preset's shipped calibration goes stale with it)."""
-    import json
     text = json.dumps(rig.to_dict(), sort_keys=True, default=float)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

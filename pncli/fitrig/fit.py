@@ -32,6 +32,7 @@ starts make them correlated, so they are lower bounds (docs/fit-rig.md).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -179,7 +180,6 @@ def fit_rig(records: list[FitRecord], rig0: RigParams, cfg: FitConfig, client=No
     ev = Evaluator(records, cfg.opts, sigma, offsets, client)
     warm = None
     if cfg.warm_s > 0 and any(r.experiment == "open-loop" and r.duration_s > 1.5 * cfg.warm_s for r in records):
-        import dataclasses
         warm = Evaluator(records, dataclasses.replace(cfg.opts, open_loop_horizon_s=cfg.warm_s), sigma, offsets,
                          client)
         warm._recs = ev._recs   # scattered once
