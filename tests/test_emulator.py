@@ -14,11 +14,6 @@ import time
 import numpy as np
 import pytest
 
-from pncli.backends.serial.codec import DecodeError, StreamDecoder, encode
-from pncli.backends.serial.messages import (
-    NO_SEQ, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault, FaultFlag, Hello, HelloAck, HelloAckFlag,
-    Sample, Status, StatusCode,
-)
 from pncli.backends.sim import SimBackend
 from pncli.emulator import (
     DeviceCalibration, DeviceModel, Emulator, FaultEvent, FaultInjector, FaultPlan, PtyTransport, TcpTransport,
@@ -27,6 +22,11 @@ from pncli.emulator import (
 from pncli.emulator.faults import DESTRUCTIVE
 from pncli.errors import ConfigError, PncliError
 from pncli.plant.params import load_rig
+from pncli.protocol.codec import DecodeError, StreamDecoder, encode
+from pncli.protocol.messages import (
+    NO_SEQ, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault, FaultFlag, Hello, HelloAck, HelloAckFlag,
+    Sample, Status, StatusCode,
+)
 
 RIG = load_rig()
 
@@ -379,7 +379,7 @@ def test_emulator_module_reports_bad_input_in_one_line(tmp_path, capsys):
 def test_emulate_command_with_click_runner(tmp_path):
     from click.testing import CliRunner
 
-    from pncli.backends.serial.cli import emulate
+    from pncli.app.cli_serial import emulate
     plan = tmp_path / "plan.toml"
     plan.write_text('[[events]]\ntick = 3\nkind = "close"\n')
     stats = tmp_path / "s.json"

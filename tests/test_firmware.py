@@ -17,20 +17,20 @@ import pytest
 
 from emulator_process import EmulatorProcess
 from pncli.backends.serial import SerialBackend
-from pncli.backends.serial.cobs import cobs_decode, cobs_encode, CobsError
-from pncli.backends.serial.codec import StreamDecoder, encode
-from pncli.backends.serial.crc import crc16_ccitt_false
-from pncli.backends.serial.gen_c import HEADER_PATH, generate_header
-from pncli.backends.serial.messages import (
-    NO_SEQ, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault, FaultFlag, Hello, HelloAck,
-    HelloAckFlag, Sample, Status, StatusCode,
-)
 from pncli.backends.sim import SimBackend
 from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
 from pncli.emulator import firmware_build as fb
 from pncli.experiments.registry import get_experiment
 from pncli.experiments.runner import RunOptions, run_experiment
 from pncli.plant.params import load_rig
+from pncli.protocol.cobs import cobs_decode, cobs_encode, CobsError
+from pncli.protocol.codec import StreamDecoder, encode
+from pncli.protocol.crc import crc16_ccitt_false
+from pncli.protocol.gen_c import HEADER_PATH, generate_header
+from pncli.protocol.messages import (
+    NO_SEQ, PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm, Fault, FaultFlag, Hello, HelloAck,
+    HelloAckFlag, Sample, Status, StatusCode,
+)
 from pncli.recorder import open_record
 
 RIG = load_rig()
@@ -54,12 +54,12 @@ def fwlib(tmp_path_factory):
 def test_committed_firmware_header_is_generated_from_messages_py():
     committed = (fb.FIRMWARE_DIR.parent / HEADER_PATH).read_text()
     assert committed == generate_header(), \
-        f"{HEADER_PATH} is stale: run `python -m pncli.backends.serial.gen_c`"
+        f"{HEADER_PATH} is stale: run `python -m pncli.protocol.gen_c`"
     assert f"#define PN_SCHEMA_HASH 0x{SCHEMA_HASH:08X}u" in committed
 
 
 def test_header_generator_check_mode_detects_a_stale_header(tmp_path, monkeypatch):
-    from pncli.backends.serial import gen_c
+    from pncli.protocol import gen_c
     (tmp_path / HEADER_PATH).parent.mkdir(parents=True)
     (tmp_path / HEADER_PATH).write_text(generate_header().replace("PN_SIZE_SAMPLE 44u", "PN_SIZE_SAMPLE 45u"))
     monkeypatch.setattr(gen_c, "_repo_root", lambda: tmp_path)
@@ -348,7 +348,8 @@ class _FakeTransport:
 
 
 def test_firmware_in_the_loop_passes_a_long_run_without_delimiter_on_as_one_bad_frame(fwlib):
-    from pncli.emulator.firmware import FirmwareDevice, FirmwareEmulator
+    from pncli.emulator.firmware import FirmwareDevice
+    from pncli.emulator.firmware_loop import FirmwareEmulator
     tr = _FakeTransport()
     emu = FirmwareEmulator(FirmwareDevice(RIG, lockstep=True, library=fwlib), tr, mode="lockstep")
     emu._tick_if_due(0.0)
@@ -387,7 +388,8 @@ def test_firmware_realtime_clock_runs_every_late_tick_and_flags_overrun(fwlib):
 # -- firmware in the loop: the serial host against the C firmware ------------------------------------
 @contextlib.contextmanager
 def fw_emulator(lib, mode="lockstep", plan=None, seed=7, tcp=False):
-    from pncli.emulator.firmware import FirmwareDevice, FirmwareEmulator
+    from pncli.emulator.firmware import FirmwareDevice
+    from pncli.emulator.firmware_loop import FirmwareEmulator
     dev = FirmwareDevice(RIG, seed=seed, lockstep=(mode == "lockstep"), library=lib,
                          protocol_version=plan.protocol_version if plan else None,
                          schema_hash=plan.schema_hash if plan else None)
@@ -451,7 +453,8 @@ def test_step_response_over_serial_against_the_firmware_equals_the_python_emulat
             tr = PtyTransport()
             emu = Emulator(dev, tr, mode="lockstep").start()
         else:
-            from pncli.emulator.firmware import FirmwareDevice, FirmwareEmulator
+            from pncli.emulator.firmware import FirmwareDevice
+            from pncli.emulator.firmware_loop import FirmwareEmulator
             dev = FirmwareDevice(RIG, seed=0, lockstep=True, library=fwlib)
             tr = PtyTransport()
             emu = FirmwareEmulator(dev, tr, mode="lockstep").start()
@@ -561,7 +564,7 @@ def test_calibrate_sensors_against_the_firmware(tmp_path, fwlib):
     """Step 1 of verifying a port (docs/firmware.md): zero the sensors without arming."""
     from click.testing import CliRunner
     from pncli.backends.serial import load_calibration
-    from pncli.backends.serial.cli import calibrate_sensors
+    from pncli.app.cli_serial import calibrate_sensors
     out = tmp_path / "cal.toml"
     with fw_emulator(fwlib, seed=5) as emu:
         r = CliRunner().invoke(calibrate_sensors, ["--port", emu.transport.url, "--out", str(out),

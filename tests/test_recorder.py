@@ -19,10 +19,10 @@ from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
 from pncli.errors import PncliError
+from pncli.kinematics.rotations import quat_to_matrix
 from pncli.recorder import TOPICS, Recorder, open_record, recover
 from pncli.recorder import metadata as md
 from pncli.recorder.recover import RECOVERED_REASON
-from pncli.recorder.rotations import quat_to_matrix
 from pncli.recorder.topics import SPEC, array_length
 from pncli.recorder.writer import DEFAULT_CHUNK_SIZE
 
@@ -508,7 +508,7 @@ def test_tick_writer_equals_the_protobuf_runtime(data):
     """One call of a tick writer over every pncli topic: each message parses into what the
     protobuf runtime builds from the same values (usual values encoded in place, the
     others by the topic's general encoder)."""
-    from pncli.recorder import wire
+    from pncli.recorder import wire_tick
     from pncli.recorder.schemas import TYPES
     from pncli.recorder.writer import CODECS
     t = data.draw(st.floats(0.0, 1e6))
@@ -517,7 +517,7 @@ def test_tick_writer_equals_the_protobuf_runtime(data):
     parts = [(topic, CODECS[topic], tuple(fields), [0, lambda d, ns, out=got[topic]: out.append((d, ns))],
               None) for topic, (fields, _) in drawn.items()]
     last = [0]
-    wire.tick_writer(parts, last)(t, *(tuple(fields.values()) for fields, _ in drawn.values()))
+    wire_tick.tick_writer(parts, last)(t, *(tuple(fields.values()) for fields, _ in drawn.values()))
     for topic, (_, plain) in drawn.items():
         cls = TYPES[topic].cls
         (d, ns), = got[topic]
@@ -552,7 +552,7 @@ def test_tick_writer_logs_one_call_whole_or_not_at_all(tmp_path):
 
 def test_pose_encoding_matches_the_rotation_formula(tmp_path):
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-    from pncli.recorder.rotations import rpy_to_quat
+    from pncli.kinematics.rotations import rpy_to_quat
     rng = np.random.default_rng(3)
     poses = [np.zeros(6), -np.ones(6), np.array([1e-3, 0, 0, np.pi, -np.pi / 2, 3 * np.pi])]
     poses += list(rng.normal(scale=2.0, size=(40, 6)))

@@ -23,14 +23,14 @@ import pytest
 from emulator_process import EmulatorProcess
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend
-from pncli.backends.serial.codec import StreamDecoder
-from pncli.backends.serial.messages import (PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm,
-                                            Hello, HelloAck, Sample, Status, StatusCode)
 from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
 from pncli.errors import ConfigError, DeviceFault
 from pncli.experiments.registry import get_experiment
 from pncli.experiments.runner import RunOptions, run_experiment
 from pncli.plant.params import load_rig
+from pncli.protocol.codec import StreamDecoder
+from pncli.protocol.messages import (PROTOCOL_VERSION, SCHEMA_HASH, Arm, Command, DeviceState, Disarm,
+                                            Hello, HelloAck, Sample, Status, StatusCode)
 from pncli.recorder import open_record
 
 RIG = load_rig()
@@ -203,7 +203,7 @@ def test_command_ledger_settles_each_command_from_applied_seq():
 
 
 def test_a_run_whose_commands_were_not_applied_fails_its_link_check(tmp_path, monkeypatch):
-    from pncli.cli_common import report_run
+    from pncli.app.cli_common import report_run
     set_backend_defaults(monkeypatch, max_rearms=20)
     emu = EmulatorProcess(tmp_path, plan={"seed": 5, "rx_rates": {"drop_command": 0.05}})
     try:
@@ -257,7 +257,7 @@ def test_lost_disarm_or_status_while_connecting_is_retried(drop):
 # -- 5. every exit path vents: SIGTERM, link loss ----------------------------------------------------------
 CHILD = """
 import sys
-from pncli.cli import main
+from pncli.app.cli import main
 main(["run", "step-response", "--out", sys.argv[1], "--json", *sys.argv[2:]])
 """
 
@@ -463,8 +463,8 @@ def test_hello_leaves_an_armed_device_armed():
 def _raw_frame(payload: bytes) -> bytes:
     """A CRC-valid frame around any payload (another version's message, an unknown type)."""
     import struct
-    from pncli.backends.serial.cobs import cobs_encode
-    from pncli.backends.serial.crc import crc16_ccitt_false
+    from pncli.protocol.cobs import cobs_encode
+    from pncli.protocol.crc import crc16_ccitt_false
     return b"\x00" + cobs_encode(payload + struct.pack("<H", crc16_ccitt_false(payload))) + b"\x00"
 
 
@@ -519,7 +519,7 @@ def test_fault_plan_new_keys_are_validated(tmp_path):
 def test_calibrate_sensors_works_right_after_a_lockstep_run(tmp_path):
     """Point 8's symptom: the SAMPLE a lock-step device resends after HELLO predates the DISARM."""
     from click.testing import CliRunner
-    from pncli.backends.serial.cli import calibrate_sensors
+    from pncli.app.cli_serial import calibrate_sensors
     with emulator(initial="vented") as emu:
         s = run_open_loop(emu, tmp_path, duties=[0.0, 0.0])      # the rods stay at rest
         assert s["status"] == "completed"

@@ -10,9 +10,10 @@ import numpy as np
 
 from typing import Callable
 
-from pncli.backends.base import AppliedCommand, Backend, PushCapable, SensorSample
+from pncli.backends.base import Backend, PushCapable
 from pncli.plant.params import RigParams
 from pncli.plant.rig import FingerContact, SimulatedRig
+from pncli.samples import AppliedCommand, SensorSample
 
 __all__ = ["SimBackend"]
 

@@ -208,5 +208,5 @@ class ComplianceDisplay(Experiment):
         return metrics, checks
 
     def figures(self, reader, out_dir: Path, others=(), label=None):
-        from pncli.plotting.compliance import plot_fig10
+        from pncli.plotting.compliance import plot_fig10  # matplotlib (slow to import): on the first figure
         return plot_fig10(self._data(reader), self.p, self.t_push, Path(out_dir), reader.metadata.get("run", {}))

@@ -205,7 +205,7 @@ class ComplianceFrequency(Experiment):
         return metrics, checks
 
     def figures(self, reader, out_dir: Path, others=(), label=None):
-        from pncli.plotting.style import legend_outside, measured_on, new_figure, save
+        from pncli.plotting.style import legend_outside, measured_on, new_figure, save  # matplotlib (slow to import): on the first figure
         meas = self._measured(reader)
         f = np.logspace(-2, np.log10(5.0), 300)
         model, K = self._model(reader, f)

@@ -32,6 +32,7 @@ starts make them correlated, so they are lower bounds (docs/fit-rig.md).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -42,7 +43,7 @@ from scipy.optimize import least_squares
 from pncli.errors import PncliError
 from pncli.fitrig.params import bounds, get_value, with_values
 from pncli.fitrig.records import FitRecord
-from pncli.fitrig.simulate import ReplayOptions, rest_offsets, residual, sensor_sigma
+from pncli.fitrig.simulate import ReplayOptions, residual, rest_offsets, sensor_sigma, simulate_record
 from pncli.plant.params import RigParams
 
 __all__ = ["FitConfig", "FitResult", "Evaluator", "fit_rig", "fit_core", "check_priors", "identifiability", "record_residual", "rms_report"]
@@ -179,7 +180,6 @@ def fit_rig(records: list[FitRecord], rig0: RigParams, cfg: FitConfig, client=No
     ev = Evaluator(records, cfg.opts, sigma, offsets, client)
     warm = None
     if cfg.warm_s > 0 and any(r.experiment == "open-loop" and r.duration_s > 1.5 * cfg.warm_s for r in records):
-        import dataclasses
         warm = Evaluator(records, dataclasses.replace(cfg.opts, open_loop_horizon_s=cfg.warm_s), sigma, offsets,
                          client)
         warm._recs = ev._recs   # scattered once
@@ -373,7 +373,6 @@ def fit_core(ev, rig0: RigParams, cfg: FitConfig, log=None, warm_ev=None) -> Fit
 
 def rms_report(rig: RigParams, records: list[FitRecord], opts: ReplayOptions, sigma=None, offsets_rig=None) -> list[dict]:
     """Per record: RMS of the rod (m) and pressure (Pa) errors and of the weighted residual (sigmas)."""
-    from pncli.fitrig.simulate import simulate_record
     sigma = sensor_sigma(rig) if sigma is None else sigma
     out = []
     for rec in records:

@@ -18,10 +18,11 @@ import click
 
 from pncli.backends.base import LinkLost
 from pncli.backends.serial.calibrate import collect_rest_counts, offsets_from_rest
-from pncli.backends.serial.calibration import save_calibration
 from pncli.backends.serial.host import open_serial_backend
-from pncli.backends.serial.rt import request_realtime
 from pncli.errors import PncliError
+from pncli.protocol.calibration import save_calibration
+from pncli.protocol.rt import request_realtime
+from pncli.validate import atomic_write_text, check_output_file, check_timeout_s, read_input_text
 
 __all__ = ["emulate", "calibrate_sensors", "open_serial_backend", "COMMANDS"]
 
@@ -61,11 +62,10 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
     Line 1 of stdout is the port to give the host (a /dev/pts path or a socket://
     URL); faults and the final statistics go to stderr.
     """
-    from pncli.emulator import (DeviceModel, Emulator, FaultInjector, PtyTransport, TcpTransport,
+    from pncli.emulator import (DeviceModel, Emulator, FaultInjector, PtyTransport, TcpTransport,  # slow (numba): on use, so `pncli --help` is fast
                                 load_fault_plan, parse_host_port)
-    from pncli.plant.params import load_rig
+    from pncli.plant.params import load_rig  # slow (numba): on use, so `pncli --help` is fast
 
-    from pncli.validate import check_output_file
     if use_pty and tcp:
         raise click.UsageError("--pty and --tcp are exclusive")
     # outputs checked now, not at the first fault or at Ctrl-C
@@ -90,7 +90,8 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
               protocol_version=plan.protocol_version if plan else None,
               schema_hash=plan.schema_hash if plan else None)
     if firmware:
-        from pncli.emulator.firmware import FirmwareDevice, FirmwareEmulator
+        from pncli.emulator.firmware import FirmwareDevice  # slow (numba): on use, so `pncli --help` is fast
+        from pncli.emulator.firmware_loop import FirmwareEmulator  # slow (numba): on use, so `pncli --help` is fast
         try:
             device = FirmwareDevice(rig, boot_seed=random.getrandbits(32), **kw)  # builds firmware/ (cached)
         except BaseException:
@@ -144,7 +145,6 @@ def emulate(use_pty, tcp, mode, seed, rig_path, initial, faults_path, fault_log,
             logf.close()
         _err("emulator stats: " + json.dumps(stats))
         if stats_path:
-            from pncli.validate import atomic_write_text
             try:
                 atomic_write_text(stats_path, json.dumps(stats, indent=2))
             except OSError as e:
@@ -168,11 +168,9 @@ def calibrate_sensors(port, out_path, samples, base_path, timeout_s):
     Vent the rig (no run active), let it come to rest on its retracted stops and touch
     nothing.  The device stays DISARMED throughout.
     """
-    from pncli.validate import check_output_file, check_timeout_s
     check_timeout_s(timeout_s, "--timeout", max_s=60.0)
     check_output_file(out_path, "--out")   # before the samples are collected
     if base_path is not None:
-        from pncli.validate import read_input_text
         read_input_text(base_path, "--calibration")
     backend = open_serial_backend(port, base_path, timeout_s=timeout_s, arm_on_command=False)
     try:
