@@ -46,6 +46,9 @@ from pncli.plant.params import load_rig  # noqa: E402
 from pncli.plant.reference import closed_loop_duties, integrate_reference, pose_errors, simulate_fast  # noqa: E402
 from pncli.plant.rig import SimulatedRig  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from rk4_baseline import simulate_rk4  # noqa: E402
+
 __all__ = ["time_replay", "measure", "main"]
 
 # Timed in a subprocess: the rhs per call and one period of SimulatedRig.step, with or
@@ -136,7 +139,7 @@ def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, refere
     rnd = np.random.default_rng(1).random((n, 6))
     # warm-up: compile (or load the cache) and touch every path once
     time_replay(rig_params, D[:20], x0, sensors=True)
-    simulate_fast(rig_params, D[:5], x0, "rk4")
+    simulate_rk4(rig_params, D[:5], x0)
     walls, wr, ws, wk = [], [], [], []
     rig = None
     for _ in range(repeats):
@@ -145,7 +148,7 @@ def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, refere
         wr.append(time_replay(rig_params, rnd, x0)[0])
         ws.append(time_replay(rig_params, D, x0, sensors=True)[0])
         t0 = time.perf_counter()
-        simulate_fast(rig_params, D, x0, "rk4")
+        simulate_rk4(rig_params, D, x0)
         wk.append(time.perf_counter() - t0)
     sim_s = n * T
     stats = getattr(rig, "integrator_stats", None)
@@ -232,7 +235,10 @@ def accuracy_table() -> str:
     for label, kind, h in integrators:
         cells, evals = [], None
         for (_, x0, D), Xr in zip(scenarios, refs):
-            X, ev = simulate_fast(rig_params, D, x0, kind, h, full_output=True)
+            if kind == "rk4":
+                X, ev = simulate_rk4(rig_params, D, x0, h, full_output=True)
+            else:
+                X, ev = simulate_fast(rig_params, D, x0, kind, h, full_output=True)
             evals = ev / len(D) if evals is None else evals
             e = pose_errors(X, Xr)
             cells.append(f"{e['position_m'] * 1e6:.3g} um / {e['angle_deg']:.2g} deg")

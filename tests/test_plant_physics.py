@@ -7,14 +7,16 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from pncli.plant import core
+from pncli.plant.chamber import chamber_rates
+from pncli.plant.layout import P, pack_params
 from pncli.plant.rig import SimulatedRig
+from pncli.pneumatics import R_GAS, iso6358_flow
 
 
 def params_vector(rig, **changes):
-    p = core.pack_params(rig).copy()
+    p = pack_params(rig).copy()
     for k, v in changes.items():
-        p[getattr(core, k)] = v
+        p[P[k]] = v
     return p
 
 
@@ -22,7 +24,7 @@ def test_orifice_flow_continuous_at_critical_ratio_and_laminar_limit(rig):
     v = rig.valve
     pu, T = 3.0e5, 293.15
     C, b, rl = v.supply_conductance_m3_per_s_Pa, v.supply_critical_ratio, v.laminar_ratio
-    q = lambda r: core.iso6358_flow(pu, r * pu, T, C, b, rl)
+    q = lambda r: iso6358_flow(pu, r * pu, T, C, b, rl)
     qc = C * 1.185 * pu  # choked flow, ISO 6358
     for r0 in (b, rl):
         eps = 1e-9
@@ -36,14 +38,14 @@ def test_orifice_flow_continuous_at_critical_ratio_and_laminar_limit(rig):
 def test_blocked_chamber_fills_along_the_orifice_law(rig):
     """Constant volume, adiabatic, valve open: the project's chamber balance against an
     independent pressure-form integration written here from ISO 6358."""
-    prm = params_vector(rig, I_HT=0.0)
+    prm = params_vector(rig, HT=0.0)
     V = 2.0e-6
-    pa, ps, Ts = prm[core.I_PA], prm[core.I_PS], prm[core.I_TS]
-    C, b = prm[core.I_CS], prm[core.I_BS]
-    m0 = pa * V / (core.R_GAS * Ts)
+    pa, ps, Ts = prm[P.PA], prm[P.PS], prm[P.TS]
+    C, b = prm[P.CS], prm[P.BS]
+    m0 = pa * V / (R_GAS * Ts)
 
     def project(t, y):
-        q, dT, _, _ = core.chamber_rates(y[0], y[1], V, 0.0, 1, prm)
+        q, dT, _, _ = chamber_rates(y[0], y[1], V, 0.0, 1, prm)
         return [q, dT]
 
     def independent(t, y):
@@ -57,7 +59,7 @@ def test_blocked_chamber_fills_along_the_orifice_law(rig):
 
     t = np.linspace(0, 0.08, 81)
     a = solve_ivp(project, (0, 0.08), [m0, Ts], t_eval=t, rtol=1e-10, atol=[1e-15, 1e-9], method="LSODA")
-    p_a = a.y[0] * core.R_GAS * a.y[1] / V
+    p_a = a.y[0] * R_GAS * a.y[1] / V
     bsol = solve_ivp(independent, (0, 0.08), [pa], t_eval=t, rtol=1e-10, atol=1e-6, method="LSODA")
     np.testing.assert_allclose(p_a, bsol.y[0], rtol=2e-4)
     assert np.all(np.diff(p_a) >= -1e-2)  # Pa: solver noise near the supply
@@ -66,22 +68,22 @@ def test_blocked_chamber_fills_along_the_orifice_law(rig):
 
 def test_closed_chamber_conserves_mass_and_follows_the_adiabat(rig):
     """No flow (zero conductance), no heat transfer, moving piston: m constant, p V^k constant."""
-    prm = params_vector(rig, I_HT=0.0, I_CS=1e-30, I_CE=1e-30)
+    prm = params_vector(rig, HT=0.0, CS=1e-30, CE=1e-30)
     V0, w = 2.0e-6, 40.0
     Vf = lambda t: V0 * (1 + 0.3 * math.sin(w * t))
     Vd = lambda t: V0 * 0.3 * w * math.cos(w * t)
     T0 = 293.15
-    m0 = 2.0e5 * V0 / (core.R_GAS * T0)
+    m0 = 2.0e5 * V0 / (R_GAS * T0)
 
     def f(t, y):
-        q, dT, _, _ = core.chamber_rates(y[0], y[1], Vf(t), Vd(t), 0, prm)
+        q, dT, _, _ = chamber_rates(y[0], y[1], Vf(t), Vd(t), 0, prm)
         return [q, dT]
 
     s = solve_ivp(f, (0, 0.5), [m0, T0], rtol=1e-11, atol=[1e-18, 1e-10], dense_output=True)
     t = np.linspace(0, 0.5, 200)
     m, T = s.sol(t)
     V = np.array([Vf(x) for x in t])
-    p = m * core.R_GAS * T / V
+    p = m * R_GAS * T / V
     assert np.max(np.abs(m / m0 - 1)) < 1e-12
     np.testing.assert_allclose(p * V ** 1.4, p[0] * V[0] ** 1.4, rtol=1e-7)
 

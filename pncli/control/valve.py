@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pncli.plant.core import iso6358_flow
+from pncli.pneumatics import iso6358_flow
 
 __all__ = ["duty_for_pressure"]
 

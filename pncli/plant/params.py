@@ -104,6 +104,11 @@ class Supply:
     atmosphere_Pa: float = param(unit="Pa", positive=True)
     temperature_K: float = param(unit="K", positive=True)
 
+    @property
+    def pressure_abs_Pa(self) -> float:
+        """Absolute supply pressure."""
+        return self.pressure_gauge_Pa + self.atmosphere_Pa
+
 
 @dataclass(frozen=True)
 class Platform:

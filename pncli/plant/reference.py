@@ -152,10 +152,9 @@ def simulate_fast(rig_params: RigParams, duties_sequence, x0, integrator: str = 
     """The fast simulator from ``x0`` over the duties; states at the period ends.
 
     ``integrator="default"`` is :meth:`SimulatedRig.step` itself (Dormand-Prince 5(4),
-    ``max_step_s`` overriding ``rig.toml``); ``"rk4"`` the former fixed-step RK4
-    (:func:`pncli.plant.core.advance_period`, ``max_step_s`` default 2e-4 s), for
-    comparison.  No finger, no link forces.  ``full_output``: also return the number of
-    right-hand-side evaluations.
+    ``max_step_s`` overriding ``rig.toml``; the former fixed-step RK4 is
+    ``benchmarks/rk4_baseline.py``).  No finger, no link forces.  ``full_output``: also
+    return the number of right-hand-side evaluations.
     """
     import dataclasses
 
@@ -174,20 +173,7 @@ def simulate_fast(rig_params: RigParams, duties_sequence, x0, integrator: str = 
             X[k] = rig.x
         stats = getattr(rig, "integrator_stats", None)
         return (X, int(stats[2]) if stats is not None else None) if full_output else X
-    if integrator != "rk4":
-        raise ValueError(f"integrator must be 'default' or 'rk4', got {integrator!r}")
-    h = 2e-4 if max_step_s is None else max_step_s
-    v = rig_params.valve
-    z6 = np.zeros(6)
-    steps = 0
-    for k in range(D.shape[0]):
-        nseg = core.schedule_period(np.clip(D[k], 0.0, 1.0), rig.period_s, v.opening_delay_s,
-                                    v.closing_delay_s, v.pwm_resolution_s, rig._coil_prev, rig._valve_now,
-                                    rig._ev_t, rig._ev_s, rig._ev_n, rig._seg_t, rig._seg_v)
-        steps += core.advance_period(rig.x, nseg, rig._seg_t, rig._seg_v, rig.period_s, 0.0, 0.0, z6, z6,
-                                     rig.prm, rig._base, rig._plat, rig._L0, rig._fing, h, rig._open_time)
-        X[k] = rig.x
-    return (X, 4 * steps) if full_output else X
+    raise ValueError(f"integrator must be 'default', got {integrator!r}")
 
 
 def impact_duties() -> np.ndarray:
