@@ -76,3 +76,21 @@ def test_fit_reproduces_the_stored_geometry(geometry):
     g, cost = fit_geometry_to_eq9()
     refit = StewartGeometry(g, geometry.stroke_m)
     np.testing.assert_allclose(np.diag(refit.jtj()), np.diag(geometry.jtj()), rtol=1e-3)
+
+
+def test_pivoted_solve_matches_lapack_and_flags_singular(geometry, rng):
+    """The 6x6 solve of the Newton step (no LAPACK) against numpy's, on the Jacobians it meets."""
+    from pncli.kinematics import _kernels as K
+
+    for h in random_poses(geometry, rng, 50):
+        J = K.hand_jacobian(h, geometry.base, geometry.plat)
+        b = rng.normal(size=6)
+        x, ok = K.solve_pivoted(J, b)
+        assert ok
+        np.testing.assert_allclose(x, np.linalg.solve(J, b), rtol=1e-10, atol=1e-12)
+    # a zero leading entry needs the row swap
+    A = np.array([[0.0, 2.0], [3.0, 1.0]])
+    x, ok = K.solve_pivoted(A, np.array([4.0, 5.0]))
+    assert ok and np.allclose(A @ x, [4.0, 5.0])
+    assert not K.solve_pivoted(np.ones((6, 6)), np.ones(6))[1]
+    assert not K.solve_pivoted(np.full((6, 6), np.nan), np.ones(6))[1]

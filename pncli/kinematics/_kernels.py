@@ -21,6 +21,7 @@ __all__ = [
     "twist_jacobian",
     "hand_jacobian",
     "fk_newton",
+    "solve_pivoted",
 ]
 
 
@@ -148,10 +149,56 @@ def hand_jacobian(h, base, plat):
 
 
 @njit(cache=True)
+def solve_pivoted(A, b):
+    """Solve ``A x = b`` for a small dense ``A`` by Gaussian elimination with partial pivoting.
+
+    Written out (not ``np.linalg.solve``) because a 6x6 system needs no LAPACK, and numba
+    compiles the LAPACK binding slowly (seconds on a cold cache).  ``A`` and ``b`` are
+    not modified.  Returns ``(x, ok)``; ``ok`` is False when a pivot is zero or not a
+    number (singular or non-finite ``A``), and ``x`` is then meaningless.
+    """
+    n = b.shape[0]
+    M = A.copy()
+    x = b.copy()
+    for k in range(n):
+        p = k
+        big = abs(M[k, k])
+        for i in range(k + 1, n):
+            a = abs(M[i, k])
+            if a > big:
+                big = a
+                p = i
+        if not big > 0.0:
+            return x, False
+        if p != k:
+            for j in range(k, n):
+                t = M[k, j]
+                M[k, j] = M[p, j]
+                M[p, j] = t
+            t = x[k]
+            x[k] = x[p]
+            x[p] = t
+        inv = 1.0 / M[k, k]
+        for i in range(k + 1, n):
+            f = M[i, k] * inv
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    M[i, j] -= f * M[k, j]
+                x[i] -= f * x[k]
+    for k in range(n - 1, -1, -1):
+        s = x[k]
+        for j in range(k + 1, n):
+            s -= M[k, j] * x[j]
+        x[k] = s / M[k, k]
+    return x, True
+
+
+@njit(cache=True)
 def fk_newton(L_target, h0, base, plat, tol, max_iter):
     """Newton-Raphson forward kinematics (the paper's §3.2 "convergence calculation").
 
-    Solves ``IK(h) = L_target`` from the guess ``h0``.
+    Solves ``IK(h) = L_target`` from the guess ``h0``; each step solves ``J dh = err``
+    with :func:`solve_pivoted`.  A singular Jacobian ends the iteration unconverged.
 
     Returns
     -------
@@ -160,16 +207,22 @@ def fk_newton(L_target, h0, base, plat, tol, max_iter):
     """
     h = h0.copy()
     resid = 1e30
+    err = np.empty(6)
     for it in range(max_iter + 1):
         L, n, r = leg_vectors(h, base, plat)
-        err = L - L_target
-        resid = np.max(np.abs(err))
+        resid = 0.0
+        for k in range(6):   # written out: numpy array expressions cost compile time
+            err[k] = L[k] - L_target[k]
+            if not abs(err[k]) <= resid:   # a NaN makes the residual NaN, as np.max does
+                resid = abs(err[k])
         if resid < tol:
             return h, it, resid, True
         if it == max_iter:
             break
         J = hand_jacobian(h, base, plat)
-        dh = np.linalg.solve(J, err)
+        dh, ok = solve_pivoted(J, err)
+        if not ok:
+            return h, it, resid, False
         for k in range(6):
             h[k] -= dh[k]
     return h, max_iter, resid, False

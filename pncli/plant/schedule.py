@@ -73,7 +73,15 @@ def schedule_period(duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_
             if ev_t[i, k] < T:
                 times[nt] = ev_t[i, k]
                 nt += 1
-    ts = np.sort(times[:nt])
+    # insertion sort of the few edge times (np.sort would cost seconds of compilation)
+    for j in range(1, nt):
+        tj = times[j]
+        k = j - 1
+        while k >= 0 and times[k] > tj:
+            times[k + 1] = times[k]
+            k -= 1
+        times[k + 1] = tj
+    ts = times
     nseg = 0
     seg_t[0] = 0.0
     cur = valve_now.copy()
