@@ -171,3 +171,23 @@ def test_home_initial_state_holds_still(rig):
     ws = c.make_workspace()
     c.rhs(s.x, np.zeros(6, dtype=np.int64), 0.0, np.zeros(6), s.prm, s._base, s._plat, s._L0, s._fing, out, ws)
     assert np.max(np.abs(out[6:12])) < 1e-6  # accelerations
+
+
+def test_layouts_are_derived_from_the_declared_fields(rig):
+    """The state and parameter layouts: contiguous offsets, scale per entry, parameters from RigParams."""
+    from pncli.plant.layout import NP, NX, PARAM_FIELDS, STATE_BLOCKS, STATE_SCALE, X
+
+    k = 0
+    for b in STATE_BLOCKS:
+        assert X[b.name] == k
+        assert np.all(STATE_SCALE[k:k + b.size] == b.scale)
+        k += b.size
+    assert NX == k == STATE_SCALE.size == 44
+    p = pack_params(rig)
+    assert p.shape == (NP,) == (len(PARAM_FIELDS),)
+    assert p[P.AREA] == rig.cylinder.area_m2 and p[P.BPAD] == rig.finger.pad_damping_N_s_per_m
+    assert p[P.PS] == rig.supply.pressure_gauge_Pa + rig.supply.atmosphere_Pa
+    # a chamber's air mass is of the order of its scale (the integrator's atol = rtol * scale)
+    s = SimulatedRig(rig, seed=0, initial="home")
+    m = s.x[X.MASS:X.MASS + 6]
+    assert np.all(0.2 < m / STATE_SCALE[X.MASS]) and np.all(m / STATE_SCALE[X.MASS] < 5.0)

@@ -13,8 +13,14 @@ from pncli.plant.reference import (closed_loop_duties, impact_duties, integrate_
                                    simulate_fast)
 from pncli.plant.rig import SimulatedRig
 
-POS_BOUND_M = 1e-6
+#: The integrator's accuracy requirement (pncli.plant.integrator.RTOL): within half a potentiometer
+#: step of the reference, so that an integration error moves no reading by more than one count.
+POS_BOUND_FRACTION_OF_POT_STEP = 0.5
 ANGLE_BOUND_DEG = 0.01
+
+
+def pos_bound_m(rig):
+    return POS_BOUND_FRACTION_OF_POT_STEP * rig.sensors.pot_resolution_m
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +66,11 @@ def test_closed_loop_duties_match_the_reference_at_every_period_end(rig, closed_
     x0, duties, _, X_ref = closed_loop
     X = simulate_fast(rig, duties, x0)
     e = pose_errors(X, X_ref)
-    assert e["position_m"] < POS_BOUND_M, e
+    assert e["position_m"] < pos_bound_m(rig), e
     assert e["angle_deg"] < ANGLE_BOUND_DEG, e
+    rod, _ = rod_history(rig, X)
+    rod_ref, _ = rod_history(rig, X_ref)
+    assert np.abs(rod - rod_ref).max() < pos_bound_m(rig)   # what the potentiometers read
     # the run is not trivial: the platform lifts off the stops and moves by millimetres
     assert np.ptp(X_ref[:, 2]) > 5e-3 and np.ptp(X_ref[:, 3]) > np.radians(2.0)
 
@@ -73,8 +82,8 @@ def test_end_stop_impacts_stay_within_the_documented_bound(rig, impacts):
     assert rod.min() < 0.0 and rod.max() > stroke      # both stops hit ...
     assert np.abs(rodv).max() > 0.1                      # ... fast (rod speed at the period ends)
     e = pose_errors(simulate_fast(rig, duties, x0), X_ref)
-    # measured 0.13 um and 7e-5 deg; the bound is the closed-loop one
-    assert e["position_m"] < POS_BOUND_M, e
+    # measured 0.28 um and 1.8e-4 deg; the bound is the closed-loop one
+    assert e["position_m"] < pos_bound_m(rig), e
     assert e["angle_deg"] < ANGLE_BOUND_DEG, e
 
 

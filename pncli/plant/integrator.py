@@ -33,8 +33,11 @@ def eval_at(x, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, ou
     rhs_body(x, valve, fp0 + (fp1 - fp0) * a, fl, prm, base, plat, L0, fing, out, ws)
 
 
-#: Relative tolerance of the Dormand-Prince 5(4) integrator (docs/simulator-performance.md).
-RTOL = 2e-6
+#: Relative tolerance of the Dormand-Prince 5(4) integrator, chosen from the sensors: it keeps
+#: the rod lengths within half a potentiometer step (1.83 um of 3.66 um) of the DOP853
+#: reference on every scenario measured (worst 1.6 um; pressures within 8 Pa of a 122 Pa
+#: step), for 19 % fewer evaluations than 2e-6 (docs/simulator-performance.md).
+RTOL = 1e-5
 #: Absolute tolerance per state (``STATE_SCALE``: :mod:`pncli.plant.layout`).
 ATOL = RTOL * STATE_SCALE
 #: First trial step of every period (s), capped by the maximum step.

@@ -53,6 +53,8 @@ class StateBlock:
 
 #: The state vector, in order.  ``scale`` is each entry's typical magnitude: the
 #: integrator's absolute tolerance is ``rtol * scale`` (:mod:`pncli.plant.integrator`).
+#: A chamber holds 2e-6 kg of air vented on the retracted stop, 5e-6 kg at home and up to
+#: 1.8e-5 kg at full supply and stroke; at half duty the ports pass about 5e-7 kg a period.
 #: The bristle scale is ten times its Coulomb-level deflection so that its tolerance in
 #: force terms (s0 * atol) matches that of the chamber masses (docs/simulator-performance.md).
 STATE_BLOCKS = (
@@ -60,13 +62,13 @@ STATE_BLOCKS = (
     StateBlock("RPY", 3, "rad", 1e-1, "roll, pitch, yaw"),
     StateBlock("VEL", 3, "m/s", 1e-1, "linear velocity of the origin"),
     StateBlock("OMEGA", 3, "rad/s", 1.0, "angular velocity, base frame"),
-    StateBlock("MASS", 6, "kg", 5e-9, "air mass in each head chamber"),
+    StateBlock("MASS", 6, "kg", 5e-6, "air mass in each head chamber"),   # 2e-6 vented .. 1.8e-5 full
     StateBlock("TEMP", 6, "K", 300.0, "air temperature in each head chamber"),
     StateBlock("BRISTLE", 6, "m", 2e-4, "LuGre bristle deflection of each piston seal"),
     StateBlock("FING_S", 1, "m", 1e-3, "finger position along its line, inward"),
     StateBlock("FING_V", 1, "m/s", 1e-1, "finger velocity"),
-    StateBlock("M_IN", 6, "kg", 1e-8, "cumulative mass in from the supply port"),
-    StateBlock("M_OUT", 6, "kg", 1e-8, "cumulative mass out through the exhaust port"),
+    StateBlock("M_IN", 6, "kg", 1e-6, "cumulative mass in from the supply port"),   # 5e-7 a period
+    StateBlock("M_OUT", 6, "kg", 1e-6, "cumulative mass out through the exhaust port"),
 )
 
 
