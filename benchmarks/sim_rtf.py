@@ -42,6 +42,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from pncli.plant import core  # noqa: E402
 from pncli.plant.params import load_rig  # noqa: E402
 from pncli.plant.reference import closed_loop_duties, integrate_reference, pose_errors, simulate_fast  # noqa: E402
 from pncli.plant.rig import SimulatedRig  # noqa: E402
@@ -62,6 +63,13 @@ rig = SimulatedRig(load_rig(), seed=0, initial="home")
 t0 = time.perf_counter()
 rig.step(np.full(6, 0.4))
 first_step_s = time.perf_counter() - t0
+# the rest of the plant's and the kinematics' kernels that a closed-loop run compiles
+from pncli.kinematics import _kernels as K
+t0 = time.perf_counter()
+rig.measure(); rig.truth()
+g = rig.geometry
+K.fk_newton(g.L0 + 1e-3, np.zeros(6), g.base, g.plat, 1e-12, 20); K.hand_jacobian(np.zeros(6), g.base, g.plat)
+first_outputs_kinematics_s = time.perf_counter() - t0
 out = np.empty(core.NX); ws = core.make_workspace(); valve = np.ones(6, dtype=np.int64); fl = np.zeros(6)
 args = (rig.x, valve, 0.0, fl, rig.prm, rig._base, rig._plat, rig._L0, rig._fing, out, ws)
 n = int(__N__)
@@ -75,7 +83,8 @@ t0 = time.perf_counter()
 for _ in range(__P__):
     rig.step(np.full(6, 0.4))
 period_us = (time.perf_counter() - t0) / __P__ * 1e6
-print(json.dumps({"first_step_s": first_step_s, "rhs_call_us": rhs_call_us, "period_us": period_us}))
+print(json.dumps({"first_step_s": first_step_s, "first_outputs_kinematics_s": first_outputs_kinematics_s,
+                  "rhs_call_us": rhs_call_us, "period_us": period_us}))
 """
 
 
@@ -199,7 +208,9 @@ def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, refere
             res["period_ms_python"] = round(py["period_us"] / 1e3, 1)
             res["python_over_numba_period"] = round(py["period_us"] / jit["period_us"])
         if cold:
-            res["jit_compile_s_cold"] = round(cold["first_step_s"], 1)
+            res["jit_compile_s_cold"] = round(cold["first_step_s"], 1)   # step_period
+            # aux_outputs (measure, truth), fk_newton, hand_jacobian
+            res["jit_compile_s_cold_outputs_kinematics"] = round(cold["first_outputs_kinematics_s"], 1)
     if run_all:
         res.update(_run_all())
     return res
@@ -225,7 +236,7 @@ def accuracy_table() -> str:
     scenarios = [("closed loop, 2 s", x2, d2), ("closed loop 5 s, first 2 s", x5, d5[:int(round(2.0 / T))]),
                  ("end-stop impacts, 1 s", x_rest, impact_duties()),
                  ("open-loop experiment, 4.5 s", x_rest, _open_loop_duties(T))]
-    integrators = [("Dormand-Prince 5(4), rtol 2e-6 (default)", "default", None),
+    integrators = [(f"Dormand-Prince 5(4), rtol {core.RTOL:g} (default)", "default", None),
                    ("RK4, 2e-4 s (former default)", "rk4", 2e-4), ("RK4, 1e-4 s", "rk4", 1e-4),
                    ("RK4, 5e-5 s", "rk4", 5e-5)]
     refs = [integrate_reference(rig_params, D, x0) for _, x0, D in scenarios]

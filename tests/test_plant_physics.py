@@ -191,3 +191,31 @@ def test_layouts_are_derived_from_the_declared_fields(rig):
     s = SimulatedRig(rig, seed=0, initial="home")
     m = s.x[X.MASS:X.MASS + 6]
     assert np.all(0.2 < m / STATE_SCALE[X.MASS]) and np.all(m / STATE_SCALE[X.MASS] < 5.0)
+
+
+def test_entry_points_are_callable_from_compiled_code(rig):
+    """core.step_period and core.aux_outputs inside an @njit function: the same period as SimulatedRig.step."""
+    from numba import njit
+
+    from pncli.plant import core
+
+    @njit
+    def one_period(x, duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s, ev_n, seg_t, seg_v,
+                   prm, base, plat, L0, fing, max_step, atol, open_time, d_out, f_in, f_out, stats):
+        z6 = np.zeros(6)
+        core.step_period(x, duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s, ev_n, seg_t, seg_v,
+                         0.0, 0.0, z6, z6, prm, base, plat, L0, fing, max_step, atol, open_time, d_out,
+                         f_in, f_out, stats)
+        return core.aux_outputs(x, valve_now, 0.0, z6, prm, base, plat, L0, fing)[0]
+
+    a = SimulatedRig(rig, seed=0, initial="home")
+    b = SimulatedRig(rig, seed=0, initial="home")
+    d = np.array([0.2, 0.5, 0.7, 0.3, 0.9, 0.4])
+    a.step(d)
+    v = rig.valve
+    rod = one_period(b.x, d, b.period_s, v.opening_delay_s, v.closing_delay_s, v.pwm_resolution_s, b._coil_prev,
+                     b._valve_now, b._ev_t, b._ev_s, b._ev_n, b._seg_t, b._seg_v, b.prm, b._base, b._plat, b._L0,
+                     b._fing, rig.integrator.max_step_s, core.ATOL, b._open_time, np.empty(6), np.empty(6),
+                     np.empty(6), np.zeros(3, dtype=np.int64))
+    np.testing.assert_array_equal(b.x, a.x)
+    np.testing.assert_array_equal(rod, a.truth()["rod_m"])
