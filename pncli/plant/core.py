@@ -35,11 +35,12 @@ from pncli.plant.layout import NP, NX, STATE_SCALE, P, X, pack_params
 from pncli.plant.platform import pad_force
 from pncli.plant.rhs import make_workspace, rhs
 from pncli.plant.schedule import schedule_period
-from pncli.pneumatics import R_GAS
+from pncli.pneumatics import R_GAS, iso6358_flow
 
-# the entry points, and the pieces the harnesses (reference integrator, benchmarks) use
+# the entry points, and the pieces the harnesses (reference integrator, benchmarks) use; R_GAS and
+# iso6358_flow live in pncli.pneumatics (re-exported for code written against the former core.py)
 __all__ = ["step_period", "aux_outputs", "NX", "NP", "X", "P", "STATE_SCALE", "RTOL", "ATOL", "pack_params",
-           "rhs", "make_workspace", "schedule_period", "dp54_period"]
+           "rhs", "make_workspace", "schedule_period", "dp54_period", "R_GAS", "iso6358_flow"]
 
 
 @njit(cache=True)

@@ -20,7 +20,6 @@ from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant import core
 from pncli.plant.params import RigParams
 from pncli.plant.sensors import SensorModel
-from pncli.pneumatics import R_GAS
 
 __all__ = ["SimulatedRig", "FingerContact", "shell_normal", "warm_up"]
 
@@ -93,7 +92,7 @@ class SimulatedRig:
         x[0:6] = h
         l = self.geometry.inverse(h)
         V = self.rig.cylinder.dead_volume_m3 + self.rig.cylinder.area_m2 * l
-        x[12:18] = p_abs * V / (R_GAS * T)
+        x[12:18] = p_abs * V / (core.R_GAS * T)
         x[18:24] = T
         self.x = x
         self._valve_now = np.zeros(6, dtype=np.int64)
