@@ -42,13 +42,9 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from pncli.plant import core  # noqa: E402
 from pncli.plant.params import load_rig  # noqa: E402
 from pncli.plant.reference import closed_loop_duties, integrate_reference, pose_errors, simulate_fast  # noqa: E402
 from pncli.plant.rig import SimulatedRig  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from rk4_baseline import simulate_rk4  # noqa: E402
 
 __all__ = ["time_replay", "measure", "main"]
 
@@ -110,6 +106,13 @@ def _subprocess_json(code: str, env_extra: dict) -> dict | None:
     if r.returncode != 0:
         return None
     return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def simulate_rk4(*args, **kwargs):
+    """The former fixed-step RK4 (``benchmarks/rk4_baseline.py``, beside this script)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from rk4_baseline import simulate_rk4 as f
+    return f(*args, **kwargs)
 
 
 def _run_all() -> dict:
@@ -236,7 +239,9 @@ def accuracy_table() -> str:
     scenarios = [("closed loop, 2 s", x2, d2), ("closed loop 5 s, first 2 s", x5, d5[:int(round(2.0 / T))]),
                  ("end-stop impacts, 1 s", x_rest, impact_duties()),
                  ("open-loop experiment, 4.5 s", x_rest, _open_loop_duties(T))]
-    integrators = [(f"Dormand-Prince 5(4), rtol {core.RTOL:g} (default)", "default", None),
+    from pncli.plant.integrator import RTOL
+
+    integrators = [(f"Dormand-Prince 5(4), rtol {RTOL:g} (default)", "default", None),
                    ("RK4, 2e-4 s (former default)", "rk4", 2e-4), ("RK4, 1e-4 s", "rk4", 1e-4),
                    ("RK4, 5e-5 s", "rk4", 5e-5)]
     refs = [integrate_reference(rig_params, D, x0) for _, x0, D in scenarios]
