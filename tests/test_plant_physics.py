@@ -219,3 +219,31 @@ def test_entry_points_are_callable_from_compiled_code(rig):
                      np.empty(6), np.zeros(3, dtype=np.int64))
     np.testing.assert_array_equal(b.x, a.x)
     np.testing.assert_array_equal(rod, a.truth()["rod_m"])
+
+
+def test_rhs_chamber_terms_match_the_readable_chamber_balance(rig):
+    """The right-hand side's fast chamber form (chamber.valve_flow, temperature_rate) against chamber_rates."""
+    from pncli.kinematics._kernels import leg_vectors, twist_jacobian
+    from pncli.plant.layout import NX, X
+    from pncli.plant.rhs import make_workspace, rhs
+
+    s = SimulatedRig(rig, seed=0, initial="home")
+    rng = np.random.default_rng(7)
+    c = rig.cylinder
+    for _ in range(20):
+        x = s.x.copy()
+        x[X.POS:X.POS + 3] += rng.uniform(-2e-3, 2e-3, 3)
+        x[X.VEL:X.VEL + 6] = rng.normal(0, 0.05, 6)
+        x[X.MASS:X.MASS + 6] *= rng.uniform(0.3, 3.0, 6)      # both flow directions through both ports
+        x[X.TEMP:X.TEMP + 6] = rng.uniform(260.0, 340.0, 6)
+        valve = rng.integers(0, 2, 6)
+        out = np.empty(NX)
+        rhs(x, valve, 0.0, np.zeros(6), s.prm, s._base, s._plat, s._L0, s._fing, out, make_workspace())
+        L, n, r = leg_vectors(x[0:6], s._base, s._plat)
+        ld = twist_jacobian(n, r) @ x[X.VEL:X.VEL + 6]
+        for i in range(6):
+            V = c.dead_volume_m3 + c.area_m2 * (L[i] - s._L0[i])
+            q, dT, q_in, q_out = chamber_rates(x[X.MASS + i], x[X.TEMP + i], V, c.area_m2 * ld[i], valve[i], s.prm)
+            np.testing.assert_allclose([out[X.MASS + i], out[X.M_IN + i], out[X.M_OUT + i]], [q, q_in, q_out],
+                                       rtol=1e-9, atol=1e-15)
+            np.testing.assert_allclose(out[X.TEMP + i], dT, rtol=1e-9, atol=1e-9)
