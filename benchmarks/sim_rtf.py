@@ -62,6 +62,13 @@ rig = SimulatedRig(load_rig(), seed=0, initial="home")
 t0 = time.perf_counter()
 rig.step(np.full(6, 0.4))
 first_step_s = time.perf_counter() - t0
+# the rest of the plant's and the kinematics' kernels that a closed-loop run compiles
+from pncli.kinematics import _kernels as K
+t0 = time.perf_counter()
+rig.measure(); rig.truth()
+g = rig.geometry
+K.fk_newton(g.L0 + 1e-3, np.zeros(6), g.base, g.plat, 1e-12, 20); K.hand_jacobian(np.zeros(6), g.base, g.plat)
+first_outputs_kinematics_s = time.perf_counter() - t0
 out = np.empty(core.NX); ws = core.make_workspace(); valve = np.ones(6, dtype=np.int64); fl = np.zeros(6)
 args = (rig.x, valve, 0.0, fl, rig.prm, rig._base, rig._plat, rig._L0, rig._fing, out, ws)
 n = int(__N__)
@@ -75,7 +82,8 @@ t0 = time.perf_counter()
 for _ in range(__P__):
     rig.step(np.full(6, 0.4))
 period_us = (time.perf_counter() - t0) / __P__ * 1e6
-print(json.dumps({"first_step_s": first_step_s, "rhs_call_us": rhs_call_us, "period_us": period_us}))
+print(json.dumps({"first_step_s": first_step_s, "first_outputs_kinematics_s": first_outputs_kinematics_s,
+                  "rhs_call_us": rhs_call_us, "period_us": period_us}))
 """
 
 
@@ -101,6 +109,13 @@ def _subprocess_json(code: str, env_extra: dict) -> dict | None:
     if r.returncode != 0:
         return None
     return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def simulate_rk4(*args, **kwargs):
+    """The former fixed-step RK4 (``benchmarks/rk4_baseline.py``, beside this script)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from rk4_baseline import simulate_rk4 as f
+    return f(*args, **kwargs)
 
 
 def _run_all() -> dict:
@@ -139,7 +154,7 @@ def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, refere
     rnd = np.random.default_rng(1).random((n, 6))
     # warm-up: compile (or load the cache) and touch every path once
     time_replay(rig_params, D[:20], x0, sensors=True)
-    simulate_fast(rig_params, D[:5], x0, "rk4")
+    simulate_rk4(rig_params, D[:5], x0)
     walls, wr, ws, wk = [], [], [], []
     rig = None
     for _ in range(repeats):
@@ -148,7 +163,7 @@ def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, refere
         wr.append(time_replay(rig_params, rnd, x0)[0])
         ws.append(time_replay(rig_params, D, x0, sensors=True)[0])
         t0 = time.perf_counter()
-        simulate_fast(rig_params, D, x0, "rk4")
+        simulate_rk4(rig_params, D, x0)
         wk.append(time.perf_counter() - t0)
     sim_s = n * T
     stats = getattr(rig, "integrator_stats", None)
@@ -199,7 +214,9 @@ def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, refere
             res["period_ms_python"] = round(py["period_us"] / 1e3, 1)
             res["python_over_numba_period"] = round(py["period_us"] / jit["period_us"])
         if cold:
-            res["jit_compile_s_cold"] = round(cold["first_step_s"], 1)
+            res["jit_compile_s_cold"] = round(cold["first_step_s"], 1)   # step_period
+            # aux_outputs (measure, truth), fk_newton, hand_jacobian
+            res["jit_compile_s_cold_outputs_kinematics"] = round(cold["first_outputs_kinematics_s"], 1)
     if run_all:
         res.update(_run_all())
     return res
@@ -225,7 +242,9 @@ def accuracy_table() -> str:
     scenarios = [("closed loop, 2 s", x2, d2), ("closed loop 5 s, first 2 s", x5, d5[:int(round(2.0 / T))]),
                  ("end-stop impacts, 1 s", x_rest, impact_duties()),
                  ("open-loop experiment, 4.5 s", x_rest, _open_loop_duties(T))]
-    integrators = [("Dormand-Prince 5(4), rtol 2e-6 (default)", "default", None),
+    from pncli.plant.integrator import RTOL
+
+    integrators = [(f"Dormand-Prince 5(4), rtol {RTOL:g} (default)", "default", None),
                    ("RK4, 2e-4 s (former default)", "rk4", 2e-4), ("RK4, 1e-4 s", "rk4", 1e-4),
                    ("RK4, 5e-5 s", "rk4", 5e-5)]
     refs = [integrate_reference(rig_params, D, x0) for _, x0, D in scenarios]
@@ -235,7 +254,10 @@ def accuracy_table() -> str:
     for label, kind, h in integrators:
         cells, evals = [], None
         for (_, x0, D), Xr in zip(scenarios, refs):
-            X, ev = simulate_fast(rig_params, D, x0, kind, h, full_output=True)
+            if kind == "rk4":
+                X, ev = simulate_rk4(rig_params, D, x0, h, full_output=True)
+            else:
+                X, ev = simulate_fast(rig_params, D, x0, kind, h, full_output=True)
             evals = ev / len(D) if evals is None else evals
             e = pose_errors(X, Xr)
             cells.append(f"{e['position_m'] * 1e6:.3g} um / {e['angle_deg']:.2g} deg")

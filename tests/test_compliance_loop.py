@@ -171,7 +171,7 @@ def test_pushing_is_the_simulators_capability_only():
 
 
 def test_an_experiment_that_needs_pushing_is_refused_on_a_serial_backend(tmp_path, monkeypatch, capsys):
-    from pncli.cli import main
+    from pncli.app.cli import main
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit) as e:
         main(["run", "compliance-frequency", "--backend", "serial", "--port", "/dev/nonexistent-tty"])

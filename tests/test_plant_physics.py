@@ -7,14 +7,16 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from pncli.plant import core
+from pncli.plant.chamber import chamber_rates
+from pncli.plant.layout import P, pack_params
 from pncli.plant.rig import SimulatedRig
+from pncli.pneumatics import R_GAS, iso6358_flow
 
 
 def params_vector(rig, **changes):
-    p = core.pack_params(rig).copy()
+    p = pack_params(rig).copy()
     for k, v in changes.items():
-        p[getattr(core, k)] = v
+        p[P[k]] = v
     return p
 
 
@@ -22,7 +24,7 @@ def test_orifice_flow_continuous_at_critical_ratio_and_laminar_limit(rig):
     v = rig.valve
     pu, T = 3.0e5, 293.15
     C, b, rl = v.supply_conductance_m3_per_s_Pa, v.supply_critical_ratio, v.laminar_ratio
-    q = lambda r: core.iso6358_flow(pu, r * pu, T, C, b, rl)
+    q = lambda r: iso6358_flow(pu, r * pu, T, C, b, rl)
     qc = C * 1.185 * pu  # choked flow, ISO 6358
     for r0 in (b, rl):
         eps = 1e-9
@@ -36,14 +38,14 @@ def test_orifice_flow_continuous_at_critical_ratio_and_laminar_limit(rig):
 def test_blocked_chamber_fills_along_the_orifice_law(rig):
     """Constant volume, adiabatic, valve open: the project's chamber balance against an
     independent pressure-form integration written here from ISO 6358."""
-    prm = params_vector(rig, I_HT=0.0)
+    prm = params_vector(rig, HT=0.0)
     V = 2.0e-6
-    pa, ps, Ts = prm[core.I_PA], prm[core.I_PS], prm[core.I_TS]
-    C, b = prm[core.I_CS], prm[core.I_BS]
-    m0 = pa * V / (core.R_GAS * Ts)
+    pa, ps, Ts = prm[P.PA], prm[P.PS], prm[P.TS]
+    C, b = prm[P.CS], prm[P.BS]
+    m0 = pa * V / (R_GAS * Ts)
 
     def project(t, y):
-        q, dT, _, _ = core.chamber_rates(y[0], y[1], V, 0.0, 1, prm)
+        q, dT, _, _ = chamber_rates(y[0], y[1], V, 0.0, 1, prm)
         return [q, dT]
 
     def independent(t, y):
@@ -57,7 +59,7 @@ def test_blocked_chamber_fills_along_the_orifice_law(rig):
 
     t = np.linspace(0, 0.08, 81)
     a = solve_ivp(project, (0, 0.08), [m0, Ts], t_eval=t, rtol=1e-10, atol=[1e-15, 1e-9], method="LSODA")
-    p_a = a.y[0] * core.R_GAS * a.y[1] / V
+    p_a = a.y[0] * R_GAS * a.y[1] / V
     bsol = solve_ivp(independent, (0, 0.08), [pa], t_eval=t, rtol=1e-10, atol=1e-6, method="LSODA")
     np.testing.assert_allclose(p_a, bsol.y[0], rtol=2e-4)
     assert np.all(np.diff(p_a) >= -1e-2)  # Pa: solver noise near the supply
@@ -66,22 +68,22 @@ def test_blocked_chamber_fills_along_the_orifice_law(rig):
 
 def test_closed_chamber_conserves_mass_and_follows_the_adiabat(rig):
     """No flow (zero conductance), no heat transfer, moving piston: m constant, p V^k constant."""
-    prm = params_vector(rig, I_HT=0.0, I_CS=1e-30, I_CE=1e-30)
+    prm = params_vector(rig, HT=0.0, CS=1e-30, CE=1e-30)
     V0, w = 2.0e-6, 40.0
     Vf = lambda t: V0 * (1 + 0.3 * math.sin(w * t))
     Vd = lambda t: V0 * 0.3 * w * math.cos(w * t)
     T0 = 293.15
-    m0 = 2.0e5 * V0 / (core.R_GAS * T0)
+    m0 = 2.0e5 * V0 / (R_GAS * T0)
 
     def f(t, y):
-        q, dT, _, _ = core.chamber_rates(y[0], y[1], Vf(t), Vd(t), 0, prm)
+        q, dT, _, _ = chamber_rates(y[0], y[1], Vf(t), Vd(t), 0, prm)
         return [q, dT]
 
     s = solve_ivp(f, (0, 0.5), [m0, T0], rtol=1e-11, atol=[1e-18, 1e-10], dense_output=True)
     t = np.linspace(0, 0.5, 200)
     m, T = s.sol(t)
     V = np.array([Vf(x) for x in t])
-    p = m * core.R_GAS * T / V
+    p = m * R_GAS * T / V
     assert np.max(np.abs(m / m0 - 1)) < 1e-12
     np.testing.assert_allclose(p * V ** 1.4, p[0] * V[0] ** 1.4, rtol=1e-7)
 
@@ -169,3 +171,79 @@ def test_home_initial_state_holds_still(rig):
     ws = c.make_workspace()
     c.rhs(s.x, np.zeros(6, dtype=np.int64), 0.0, np.zeros(6), s.prm, s._base, s._plat, s._L0, s._fing, out, ws)
     assert np.max(np.abs(out[6:12])) < 1e-6  # accelerations
+
+
+def test_layouts_are_derived_from_the_declared_fields(rig):
+    """The state and parameter layouts: contiguous offsets, scale per entry, parameters from RigParams."""
+    from pncli.plant.layout import NP, NX, PARAM_FIELDS, STATE_BLOCKS, STATE_SCALE, X
+
+    k = 0
+    for b in STATE_BLOCKS:
+        assert X[b.name] == k
+        assert np.all(STATE_SCALE[k:k + b.size] == b.scale)
+        k += b.size
+    assert NX == k == STATE_SCALE.size == 44
+    p = pack_params(rig)
+    assert p.shape == (NP,) == (len(PARAM_FIELDS),)
+    assert p[P.AREA] == rig.cylinder.area_m2 and p[P.BPAD] == rig.finger.pad_damping_N_s_per_m
+    assert p[P.PS] == rig.supply.pressure_gauge_Pa + rig.supply.atmosphere_Pa
+    # a chamber's air mass is of the order of its scale (the integrator's atol = rtol * scale)
+    s = SimulatedRig(rig, seed=0, initial="home")
+    m = s.x[X.MASS:X.MASS + 6]
+    assert np.all(0.2 < m / STATE_SCALE[X.MASS]) and np.all(m / STATE_SCALE[X.MASS] < 5.0)
+
+
+def test_entry_points_are_callable_from_compiled_code(rig):
+    """core.step_period and core.aux_outputs inside an @njit function: the same period as SimulatedRig.step."""
+    from numba import njit
+
+    from pncli.plant import core
+
+    @njit
+    def one_period(x, duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s, ev_n, seg_t, seg_v,
+                   prm, base, plat, L0, fing, max_step, atol, open_time, d_out, f_in, f_out, stats):
+        z6 = np.zeros(6)
+        core.step_period(x, duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s, ev_n, seg_t, seg_v,
+                         0.0, 0.0, z6, z6, prm, base, plat, L0, fing, max_step, atol, open_time, d_out,
+                         f_in, f_out, stats)
+        return core.aux_outputs(x, valve_now, 0.0, z6, prm, base, plat, L0, fing)[0]
+
+    a = SimulatedRig(rig, seed=0, initial="home")
+    b = SimulatedRig(rig, seed=0, initial="home")
+    d = np.array([0.2, 0.5, 0.7, 0.3, 0.9, 0.4])
+    a.step(d)
+    v = rig.valve
+    rod = one_period(b.x, d, b.period_s, v.opening_delay_s, v.closing_delay_s, v.pwm_resolution_s, b._coil_prev,
+                     b._valve_now, b._ev_t, b._ev_s, b._ev_n, b._seg_t, b._seg_v, b.prm, b._base, b._plat, b._L0,
+                     b._fing, rig.integrator.max_step_s, core.ATOL, b._open_time, np.empty(6), np.empty(6),
+                     np.empty(6), np.zeros(3, dtype=np.int64))
+    np.testing.assert_array_equal(b.x, a.x)
+    np.testing.assert_array_equal(rod, a.truth()["rod_m"])
+
+
+def test_rhs_chamber_terms_match_the_readable_chamber_balance(rig):
+    """The right-hand side's fast chamber form (chamber.valve_flow, temperature_rate) against chamber_rates."""
+    from pncli.kinematics._kernels import leg_vectors, twist_jacobian
+    from pncli.plant.layout import NX, X
+    from pncli.plant.rhs import make_workspace, rhs
+
+    s = SimulatedRig(rig, seed=0, initial="home")
+    rng = np.random.default_rng(7)
+    c = rig.cylinder
+    for _ in range(20):
+        x = s.x.copy()
+        x[X.POS:X.POS + 3] += rng.uniform(-2e-3, 2e-3, 3)
+        x[X.VEL:X.VEL + 6] = rng.normal(0, 0.05, 6)
+        x[X.MASS:X.MASS + 6] *= rng.uniform(0.3, 3.0, 6)      # both flow directions through both ports
+        x[X.TEMP:X.TEMP + 6] = rng.uniform(260.0, 340.0, 6)
+        valve = rng.integers(0, 2, 6)
+        out = np.empty(NX)
+        rhs(x, valve, 0.0, np.zeros(6), s.prm, s._base, s._plat, s._L0, s._fing, out, make_workspace())
+        L, n, r = leg_vectors(x[0:6], s._base, s._plat)
+        ld = twist_jacobian(n, r) @ x[X.VEL:X.VEL + 6]
+        for i in range(6):
+            V = c.dead_volume_m3 + c.area_m2 * (L[i] - s._L0[i])
+            q, dT, q_in, q_out = chamber_rates(x[X.MASS + i], x[X.TEMP + i], V, c.area_m2 * ld[i], valve[i], s.prm)
+            np.testing.assert_allclose([out[X.MASS + i], out[X.M_IN + i], out[X.M_OUT + i]], [q, q_in, q_out],
+                                       rtol=1e-9, atol=1e-15)
+            np.testing.assert_allclose(out[X.TEMP + i], dT, rtol=1e-9, atol=1e-9)
