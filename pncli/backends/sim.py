@@ -7,12 +7,23 @@ tick ``k + 1``, exactly as the serial device does (docs/protocol.md).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from pncli.backends.base import AppliedCommand, Backend, SensorSample
 from pncli.plant.params import RigParams
 from pncli.plant.rig import SimulatedRig
 
-__all__ = ["SimBackend"]
+__all__ = ["SimBackend", "clean_duties"]
+
+
+@njit(cache=True)
+def clean_duties(duties, out):
+    """``out = clip(duties, 0, 1)`` with NaN as 0 (``np.clip(np.nan_to_num(duties, nan=0.0), 0, 1)``)."""
+    for i in range(out.shape[0]):
+        d = duties[i]
+        if d != d:
+            d = 0.0
+        out[i] = min(max(d, 0.0), 1.0)
 
 
 class SimBackend(Backend):
@@ -65,7 +76,8 @@ class SimBackend(Backend):
                             faults=0, applied_seq=self._active_seq)
 
     def send_action(self, duties) -> AppliedCommand:
-        d = np.clip(np.nan_to_num(np.asarray(duties, float).reshape(6), nan=0.0), 0.0, 1.0)
+        d = np.empty(6)
+        clean_duties(np.ascontiguousarray(duties, dtype=float).reshape(6), d)
         self._pending = d
         self._pending_seq = self._k
         return AppliedCommand(seq=self._k, duties=d.copy(), armed=self._connected)

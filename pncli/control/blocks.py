@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
+from pncli.control.kernels import block_step
+
 __all__ = ["discretise", "DiagonalBlock", "tf_first_order_lag", "tf_second_order", "tf_c1",
            "tf_q", "tf_q_nominal", "tf_c2"]
 
@@ -73,6 +75,14 @@ class DiagonalBlock:
             self.B[i, :m] = c.B[:, 0]
             self.C[i, :m] = c.C[0, :]
             self.D[i] = c.D[0, 0]
+        #: the system matrix of each channel, ``[[A, B], [C, D]]`` (n, k + 1, k + 1):
+        #: ``[x⁺; y] = S [x; u]``, what the compiled step reads
+        self.S = np.zeros((n, k + 1, k + 1))
+        self.S[:, :k, :k] = self.A
+        self.S[:, :k, k] = self.B
+        self.S[:, k, :k] = self.C
+        self.S[:, k, k] = self.D
+        #: the state (n, k), advanced in place
         self.x = np.zeros((n, k))
 
     @property
@@ -94,10 +104,16 @@ class DiagonalBlock:
                 self.x[i] = 0.0  # integrating channel: no steady state
 
     def step(self, u) -> np.ndarray:
-        """Advance one sample with input ``u`` (n,); return the output (n,)."""
+        """Advance one sample with input ``u`` (n,); return the output (n,) (compiled)."""
+        y = np.empty(self.n)
+        block_step(self.S, self.x, np.ascontiguousarray(u, dtype=float), y)
+        return y
+
+    def step_reference(self, u) -> np.ndarray:
+        """:meth:`step` in NumPy: ``y = C x + D u``, ``x⁺ = A x + B u`` per channel."""
         u = np.asarray(u, float)
         y = np.einsum("ij,ij->i", self.C, self.x) + self.D * u
-        self.x = np.einsum("ijk,ik->ij", self.A, self.x) + self.B * u[:, None]
+        self.x[...] = np.einsum("ijk,ik->ij", self.A, self.x) + self.B * u[:, None]
         return y
 
     def output_now(self, u) -> np.ndarray:

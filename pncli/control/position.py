@@ -16,6 +16,12 @@ Per sample, from the sensor sample only:
 
 The link impedance of Eq. 3-4 follows: ``F_e = I_mp (sL_d - sL)``,
 ``I_mp = A G_p C2 (1 - Q G_p)^-1``.
+
+Steps 1-6 run as one compiled call per period (:func:`pncli.control.kernels.controller_step`,
+one small kernel per block).  ``PositionController(..., compiled=False)`` runs them in NumPy
+with the methods below (:meth:`PositionController.clamp_to_stroke`, ``_known_force``,
+``_pressure_loop``, :meth:`~pncli.control.blocks.DiagonalBlock.step_reference`): the
+reference the compiled path is tested against (tests/test_control_compiled.py).
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pncli.backends.base import SensorSample
+from pncli.control import kernels as CK
 from pncli.control.blocks import DiagonalBlock, tf_c1, tf_c2, tf_q, tf_q_nominal, tf_second_order
 from pncli.control.params import ControllerParams
 from pncli.control.valve import duty_for_pressure
@@ -70,11 +77,14 @@ class PositionController:
     cp : ControllerParams
     geometry : StewartGeometry
         The rig's nominal kinematics (from the rig owner's geometry).
+    compiled : bool
+        Run a period as one compiled call (default) or in NumPy (the reference).
     """
 
-    def __init__(self, cp: ControllerParams, geometry: StewartGeometry):
+    def __init__(self, cp: ControllerParams, geometry: StewartGeometry, compiled: bool = True):
         self.cp = cp
         self.geo = geometry
+        self.compiled = bool(compiled)
         dt = cp.period_s
         self.Gr = DiagonalBlock([tf_second_order(w, z) for w, z in zip(cp.wn_rad_per_s, cp.zeta)], dt,
                                 DISCRETISATION["G_r"], "G_r")
@@ -94,9 +104,39 @@ class PositionController:
         self.Kinv = np.zeros((6, 6))
         self._comp = None
         self._started = False
-        self._pi = np.zeros(6)
-        self.h = np.zeros(6)
-        self._l_prev = None
+        #: the controller's own state between periods, rows kernels.ST_*: the last pose (FK's
+        #: warm start), the last rod reading, the pressure loop's integrators (in place)
+        self._state = np.zeros((3, 6))
+        self._prm = CK.pack_controller(cp, geometry.stroke_m)
+        blocks = (self.Gr, self.C1, self.Acc, self.Q, self.QN, self.C2)   # controller_step's order
+        self._kernel_args = (self._prm, geometry.base, geometry.plat, np.ascontiguousarray(geometry.L0),
+                             np.ascontiguousarray(self._M), *(a for b in blocks for a in (b.S, b.x)),
+                             self._state)
+
+    @property
+    def h(self) -> np.ndarray:
+        """The pose of the last period (FK of the measured rods), m and rad."""
+        return self._state[CK.ST_H]
+
+    @h.setter
+    def h(self, value) -> None:
+        self._state[CK.ST_H] = value
+
+    @property
+    def _l_prev(self) -> np.ndarray:
+        return self._state[CK.ST_L_PREV]
+
+    @_l_prev.setter
+    def _l_prev(self, value) -> None:
+        self._state[CK.ST_L_PREV] = value
+
+    @property
+    def _pi(self) -> np.ndarray:
+        return self._state[CK.ST_PI]
+
+    @_pi.setter
+    def _pi(self, value) -> None:
+        self._state[CK.ST_PI] = value
 
     # -- configuration ---------------------------------------------------------------
     def set_compliance(self, Kinv: np.ndarray) -> None:
@@ -191,10 +231,27 @@ class PositionController:
         ``h_ref`` is ``H_r`` (6,), ``f_m`` the estimated force at the origin for Eq. 11
         (None: position control).
         """
-        cp = self.cp
         h_ref = np.asarray(h_ref, float)
         if not self._started:
             self._start(sample, h_ref)
+        if not self.compiled:
+            return self._step_reference(sample, h_ref, f_m)
+        h_d_wanted = h_ref if f_m is None else self.compliance_step(h_ref, np.asarray(f_m, float))
+        out = np.empty((CK.N_OUT, 6))
+        it, res, ok, clamp = CK.controller_step(*self._kernel_args, np.ascontiguousarray(sample.rod_m, dtype=float),
+                                                np.ascontiguousarray(sample.pressure_Pa, dtype=float),
+                                                np.ascontiguousarray(h_d_wanted, dtype=float), out)
+        if not ok:
+            raise KinematicsError(f"forward kinematics did not converge at t = {sample.t_s:.3f} s "
+                                  f"(residual {res:.3g} m after {it} iterations)")
+        return ControlOutput(duties=out[CK.OUT_DUTY], h=out[CK.OUT_H], h_d=out[CK.OUT_H_D],
+                             h_model=out[CK.OUT_H_MODEL], sl_d_m_per_s=out[CK.OUT_SL_D], sl_m_per_s=out[CK.OUT_SL],
+                             p_cmd_Pa=out[CK.OUT_P_CMD], dob_N=out[CK.OUT_DOB], fk_iterations=int(it),
+                             fk_residual_m=float(res), clamp_factor=float(clamp))
+
+    def _step_reference(self, sample: SensorSample, h_ref, f_m=None) -> ControlOutput:
+        """:meth:`step` in NumPy, block by block (the reference of the compiled kernel)."""
+        cp = self.cp
         l = sample.rod_m
         h, it, res, ok = K.fk_newton(l + self.geo.L0, self.h, self.geo.base, self.geo.plat,
                                      cp.fk_tolerance_m, cp.fk_max_iterations)
@@ -206,19 +263,19 @@ class PositionController:
         h_d = self.clamp_to_stroke(h_d_wanted)
         n_w = float(np.linalg.norm(h_d_wanted))
         clamp = float(np.linalg.norm(h_d) / n_w) if n_w > 0 else 1.0
-        h_model = self.Gr.step(h_d)
-        shd = self.C1.step(h_d - h)
+        h_model = self.Gr.step_reference(h_d)
+        shd = self.C1.step_reference(h_d - h)
         J = K.hand_jacobian(h, self.geo.base, self.geo.plat)
         sld = J @ shd
         v = (l - self._l_prev) / cp.period_s
         self._l_prev = l.copy()
         AP = cp.area_m2 * sample.pressure_Pa
         f_known = self._known_force(l, h)
-        acc = self.Acc.step(h_d)
+        acc = self.Acc.step_reference(h_d)
         if cp.inertia_feedforward:
             f_known = f_known + self._inertial_links(J, acc)
-        dob = self.Q.step(AP - f_known) - self.QN.step(v)
-        p_ff = self.C2.step(sld)
+        dob = self.Q.step_reference(AP - f_known) - self.QN.step_reference(v)
+        p_ff = self.C2.step_reference(sld)
         p_cmd = np.clip(p_ff + (dob + f_known) / cp.area_m2, 0.0, cp.supply_gauge_Pa)
         duty = self._pressure_loop(p_cmd, sample.pressure_Pa)
         return ControlOutput(duties=duty, h=h.copy(), h_d=h_d.copy(), h_model=h_model, sl_d_m_per_s=sld,

@@ -15,11 +15,12 @@ from typing import Callable
 import numpy as np
 
 from pncli.errors import SimulationDiverged
-from pncli.kinematics._kernels import rot_rpy, rpy_rate_matrix
+from pncli.kinematics._kernels import rot_rpy
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant import core
 from pncli.plant.params import RigParams
 from pncli.plant.sensors import SensorModel
+from pncli.plant.truth import truth_rows
 
 __all__ = ["SimulatedRig", "FingerContact", "shell_normal", "warm_up"]
 
@@ -71,6 +72,8 @@ class SimulatedRig:
         self.finger: FingerContact | None = None
         self.link_force: Callable[[float], np.ndarray] | None = None
         self._fing = np.zeros(10)
+        self._zeros6 = np.zeros(6)   # the link forces without a link-force function (read only)
+        self._aux_key = self._aux_val = None
         self.rk4_steps = 0
         self.reset(initial)
 
@@ -151,6 +154,12 @@ class SimulatedRig:
             return np.zeros(6)
         return np.asarray(self.link_force(t), float).reshape(6)
 
+    def _flink_in(self, t):
+        """:meth:`_flink` for the integrator (read only: no fresh zeros without a link force)."""
+        if self.link_force is None:
+            return self._zeros6
+        return np.ascontiguousarray(self.link_force(t), dtype=float).reshape(6)
+
     # -- stepping -----------------------------------------------------------------------
     def step(self, duties) -> None:
         """Advance one PWM period with ``duties`` (6, in [0, 1]) applied from now."""
@@ -163,14 +172,15 @@ class SimulatedRig:
         stats = self.__dict__.get("integrator_stats")
         if stats is None:  # accepted steps, rejected steps, rhs evaluations (since creation)
             stats = self.integrator_stats = np.zeros(3, dtype=np.int64)
+        push0, push1 = (0.0, 0.0) if self.finger is None else (self._push(t0), self._push(t0 + T))
         # one compiled call: duty clipping, valve schedule, Dormand-Prince 5(4) over the
         # period split at the valve switching instants, mean port flows
         try:
             self.rk4_steps += core.step_period(
                 self.x, np.ascontiguousarray(duties, dtype=float).reshape(6), T, v.opening_delay_s,
                 v.closing_delay_s, v.pwm_resolution_s, self._coil_prev, self._valve_now, self._ev_t,
-                self._ev_s, self._ev_n, self._seg_t, self._seg_v, self._push(t0), self._push(t0 + T),
-                self._flink(t0), self._flink(t0 + T), self.prm, self._base, self._plat, self._L0,
+                self._ev_s, self._ev_n, self._seg_t, self._seg_v, push0, push1,
+                self._flink_in(t0), self._flink_in(t0 + T), self.prm, self._base, self._plat, self._L0,
                 self._fing, self.rig.integrator.max_step_s, core.ATOL, self._open_time, d, flows_in,
                 flows_out, stats)
         except RuntimeError as exc:   # the integrator gave up (NaN or a blow-up): not a bug to show
@@ -186,9 +196,16 @@ class SimulatedRig:
                                      f"{bad[:6]} not finite): stopped for safety, valves vented")
 
     def _aux(self):
-        t = self.t_s
-        return core.aux_outputs(self.x, self._valve_now, self._push(t), self._flink(t), self.prm,
-                                self._base, self._plat, self._L0, self._fing)
+        """:func:`core.aux_outputs` now, evaluated once per state: :meth:`measure` and :meth:`truth`
+        of one period share it (the key is everything it reads that can change)."""
+        key = (self.k, self.x.tobytes(), self._valve_now.tobytes(), self._fing.tobytes(), self.finger,
+               self.link_force)
+        if key != self._aux_key:
+            t = self.t_s
+            self._aux_val = core.aux_outputs(self.x, self._valve_now, self._push(t), self._flink_in(t), self.prm,
+                                             self._base, self._plat, self._L0, self._fing)
+            self._aux_key = key
+        return self._aux_val
 
     def measure(self):
         """Sensor readings now: rods (m), gauge pressures (Pa), force sensor (N)."""
@@ -199,9 +216,8 @@ class SimulatedRig:
     def truth(self) -> dict:
         """Ground truth now (record and evaluation only; a real rig has none of it)."""
         rod, rodv, pg, fpad, cp = self._aux()
-        h = self.x[0:6].copy()
-        E = rpy_rate_matrix(h[3], h[4], h[5])
-        hdot = np.concatenate([self.x[6:9], np.linalg.solve(E, self.x[9:12])])
+        rows = truth_rows(self.x, rod, rodv, pg, self._flows_in, self._flows_out, self._open_time, self.period_s)
+        h, hdot, rod, rodv, pg, temp, mass, m_in, m_out, open_frac = rows
         return {
             "t_s": self.t_s,
             "h": h,
@@ -209,13 +225,13 @@ class SimulatedRig:
             "rod_m": rod,
             "rod_velocity_m_per_s": rodv,
             "pressure_Pa": pg,
-            "temperature_K": self.x[18:24].copy(),
-            "air_mass_kg": self.x[12:18].copy(),
-            "mdot_in_kg_per_s": self._flows_in.copy(),
-            "mdot_out_kg_per_s": self._flows_out.copy(),
-            "valve_open_fraction": self._open_time / self.period_s,
+            "temperature_K": temp,
+            "air_mass_kg": mass,
+            "mdot_in_kg_per_s": m_in,
+            "mdot_out_kg_per_s": m_out,
+            "valve_open_fraction": open_frac,
             "finger_force_N": float(fpad) if self.finger is not None else 0.0,
-            "contact_point_m": cp if self.finger is not None else np.zeros(3),
+            "contact_point_m": cp.copy() if self.finger is not None else np.zeros(3),
             "link_force_N": self._flink(self.t_s),
         }
 
