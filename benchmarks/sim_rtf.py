@@ -7,6 +7,12 @@ a roll step; :func:`pncli.plant.reference.closed_loop_duties`) replayed open loo
 pseudo-random sequence (a new duty on every valve every period: more valve edges, so
 more integration segments) is timed too.
 
+Closed loop: the RTF of every experiment as ``pncli run`` runs it (``closed_loop_rtf``:
+simulated seconds over the wall time of its session, the tick loop of backend, controller,
+estimator and recorder; analysis and figures excluded; a first run of each compiles),
+median of ``--closed-loop-repeats`` runs, with the tick's wall time and the controller's
+share (``wall_control_s``).
+
 Also reported: the same replay with the sensors and the ground truth read every tick
 (what ``pncli run`` costs on the plant side); the former fixed-step RK4 integrator on
 the same replay; the wall-time ratio against the tight-tolerance reference integrator
@@ -21,6 +27,8 @@ Usage::
 
     python benchmarks/sim_rtf.py [--json] [--rig paper|light] [--seconds N] [--repeats N]
                                  [--no-run-all] [--no-reference] [--no-python]
+                                 [--closed-loop-repeats N] [--experiments a,b,...]
+    python benchmarks/sim_rtf.py --closed-loop-only [--experiments step-response]
     python benchmarks/sim_rtf.py --accuracy     # pose error table against the reference
 """
 
@@ -120,6 +128,32 @@ def _run_all() -> dict:
     return out
 
 
+def closed_loop(experiments=None, repeats: int = 3, preset: str = "paper") -> dict:
+    """Closed-loop RTF of each experiment as ``pncli run EXPERIMENT`` runs it (sim backend, seed 0).
+
+    Per experiment: a first run (compilation, caches), then ``repeats`` runs; the RTF is the
+    simulated time over the session's wall time (summary ``wall_s``), median over the runs.
+    """
+    from pncli.experiments.registry import EXPERIMENTS, get_experiment
+    from pncli.experiments.runner import RunOptions, run_experiment
+
+    names = list(EXPERIMENTS) if experiments is None else list(experiments)
+    out = {}
+    with tempfile.TemporaryDirectory() as d:
+        for name in names:
+            opts = RunOptions(experiment=name, out=Path(d) / name, force=True, progress=False, seed=0,
+                              rig=preset)   # a preset name: its controller and calibration too
+            runs = [run_experiment(get_experiment(name), opts) for _ in range(repeats + 1)][1:]
+            wall = float(np.median([r["wall_s"] for r in runs]))
+            ctl = float(np.median([r["wall_control_s"] for r in runs]))
+            sim = runs[0]["simulated_s"]
+            ticks = max(int(round(sim / 0.01)), 1)
+            out[name] = {"closed_loop_rtf": round(sim / wall, 1) if wall > 0 else None, "simulated_s": sim,
+                         "wall_s": round(wall, 3), "us_per_tick": round(wall / ticks * 1e6, 1),
+                         "control_us_per_tick": round(ctl / ticks * 1e6, 1), "status": runs[0]["status"]}
+    return out
+
+
 def _preset(name: str):
     """A preset's rig and its own controller."""
     from pncli.config.presets import preset_paths
@@ -128,7 +162,8 @@ def _preset(name: str):
 
 
 def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, reference: bool = True,
-            python: bool = True, preset: str = "paper") -> dict:
+            python: bool = True, preset: str = "paper", closed_loop_repeats: int = 3,
+            experiments=None) -> dict:
     rig_params, cp = _preset(preset)
     T = rig_params.valve.pwm_period_s
     x0, D, _ = closed_loop_duties(rig_params, seconds, cp=cp)
@@ -197,6 +232,8 @@ def measure(seconds: float = 5.0, repeats: int = 7, run_all: bool = True, refere
             res["python_over_numba_period"] = round(py["period_us"] / jit["period_us"])
         if cold:
             res["jit_compile_s_cold"] = round(cold["first_step_s"], 1)
+    if closed_loop_repeats > 0:
+        res["closed_loop"] = closed_loop(experiments, closed_loop_repeats, preset)
     if run_all:
         res.update(_run_all())
     return res
@@ -253,17 +290,31 @@ def main(argv=None) -> None:
                     help="skip the pure-Python rhs and the cold-compile subprocesses")
     ap.add_argument("--accuracy", action="store_true",
                     help="print only the accuracy table against the reference (markdown)")
+    ap.add_argument("--closed-loop-repeats", type=int, default=3,
+                    help="runs per experiment for the closed-loop RTF (0: skip)")
+    ap.add_argument("--experiments", default=None,
+                    help="comma-separated experiments for the closed-loop RTF (default: all)")
+    ap.add_argument("--closed-loop-only", action="store_true", help="time only the closed-loop runs")
     a = ap.parse_args(argv)
     if a.accuracy:
         print(accuracy_table())
         return
-    res = measure(a.seconds, a.repeats, run_all=not a.no_run_all, reference=not a.no_reference,
-                  python=not a.no_python, preset=a.rig)
+    exps = a.experiments.split(",") if a.experiments else None
+    if a.closed_loop_only:
+        res = {"rig": a.rig, "closed_loop": closed_loop(exps, max(a.closed_loop_repeats, 1), a.rig)}
+    else:
+        res = measure(a.seconds, a.repeats, run_all=not a.no_run_all, reference=not a.no_reference,
+                      python=not a.no_python, preset=a.rig, closed_loop_repeats=a.closed_loop_repeats,
+                      experiments=exps)
     if a.json:
         print(json.dumps(res))
     else:
         for k, v in res.items():
-            print(f"{k:28s} {v}")
+            if k == "closed_loop":
+                for name, r in v.items():
+                    print(f"{'closed_loop ' + name:28s} {r}")
+            else:
+                print(f"{k:28s} {v}")
 
 
 if __name__ == "__main__":

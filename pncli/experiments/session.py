@@ -128,11 +128,13 @@ class Session:
 
     def run(self, n_ticks: int, ref: Callable[[float], np.ndarray]) -> None:
         """Advance ``n_ticks`` device ticks with ``H_r = ref(t)`` (t since the session start, s)."""
+        lo_m, hi_m = -self.stroke_guard_m, self.stroke_m + self.stroke_guard_m
         for s in self._ticks(n_ticks):
             t = s.t_s - self.t0_s
-            if not np.all(np.isfinite(s.rod_m)) or not np.all(np.isfinite(s.pressure_Pa)):
+            rod = np.asarray(s.rod_m)
+            if not (np.isfinite(rod).all() and np.isfinite(s.pressure_Pa).all()):
                 raise RunAborted(f"non-finite sensor reading at t = {t:.2f} s: valves vented")
-            if np.any(s.rod_m < -self.stroke_guard_m) or np.any(s.rod_m > self.stroke_m + self.stroke_guard_m):
+            if rod.min() < lo_m or rod.max() > hi_m:
                 raise RunAborted(f"rod reading outside the stroke at t = {t:.2f} s: valves vented")
             c0 = time.perf_counter()
             h_ref = ref(t)

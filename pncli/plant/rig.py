@@ -172,15 +172,14 @@ class SimulatedRig:
         stats = self.__dict__.get("integrator_stats")
         if stats is None:  # accepted steps, rejected steps, rhs evaluations (since creation)
             stats = self.integrator_stats = np.zeros(3, dtype=np.int64)
-        push0, push1 = (0.0, 0.0) if self.finger is None else (self._push(t0), self._push(t0 + T))
         # one compiled call: duty clipping, valve schedule, Dormand-Prince 5(4) over the
         # period split at the valve switching instants, mean port flows
         try:
             self.rk4_steps += core.step_period(
                 self.x, np.ascontiguousarray(duties, dtype=float).reshape(6), T, v.opening_delay_s,
                 v.closing_delay_s, v.pwm_resolution_s, self._coil_prev, self._valve_now, self._ev_t,
-                self._ev_s, self._ev_n, self._seg_t, self._seg_v, push0, push1,
-                self._flink_in(t0), self._flink_in(t0 + T), self.prm, self._base, self._plat, self._L0,
+                self._ev_s, self._ev_n, self._seg_t, self._seg_v, self._push(t0), self._push(t0 + T),
+                self._flink(t0), self._flink(t0 + T), self.prm, self._base, self._plat, self._L0,
                 self._fing, self.rig.integrator.max_step_s, core.ATOL, self._open_time, d, flows_in,
                 flows_out, stats)
         except RuntimeError as exc:   # the integrator gave up (NaN or a blow-up): not a bug to show
@@ -210,13 +209,17 @@ class SimulatedRig:
     def measure(self):
         """Sensor readings now: rods (m), gauge pressures (Pa), force sensor (N)."""
         rod, _, pg, fpad, _ = self._aux()
-        force = fpad if self.finger is not None else float(np.sum(self._flink(self.t_s)))
+        if self.finger is not None:
+            force = fpad
+        else:
+            force = 0.0 if self.link_force is None else float(np.sum(self._flink(self.t_s)))
         return self.sensors.read(rod, pg, force)
 
     def truth(self) -> dict:
         """Ground truth now (record and evaluation only; a real rig has none of it)."""
         rod, rodv, pg, fpad, cp = self._aux()
-        rows = truth_rows(self.x, rod, rodv, pg, self._flows_in, self._flows_out, self._open_time, self.period_s)
+        rows = np.empty((10, 6))
+        truth_rows(self.x, rod, rodv, pg, self._flows_in, self._flows_out, self._open_time, self.period_s, rows)
         h, hdot, rod, rodv, pg, temp, mass, m_in, m_out, open_frac = rows
         return {
             "t_s": self.t_s,

@@ -17,14 +17,13 @@ TRUTH_ROWS = ("h", "h_dot", "rod_m", "rod_velocity_m_per_s", "pressure_Pa", "tem
 
 
 @njit(cache=True)
-def truth_rows(x, rod, rodv, pg, flows_in, flows_out, open_time, period_s):
-    """The truth vectors (10, 6), rows :data:`TRUTH_ROWS`, from the plant state ``x``.
+def truth_rows(x, rod, rodv, pg, flows_in, flows_out, open_time, period_s, out):
+    """The truth vectors into ``out`` (10, 6), rows :data:`TRUTH_ROWS`, from the plant state ``x``.
 
     ``h_dot`` is ``[v, E⁻¹ ω]``: the roll-pitch-yaw rates of the world angular velocity
     ``ω = E [φ̇, θ̇, ψ̇]`` (:func:`pncli.kinematics._kernels.rpy_rate_matrix`), solved in
     closed form: ``cθ φ̇ = cψ ωx + sψ ωy``, ``θ̇ = −sψ ωx + cψ ωy``, ``ψ̇ = ωz + sθ φ̇``.
     """
-    out = np.empty((10, 6))
     theta, psi = x[4], x[5]
     ct, st = np.cos(theta), np.sin(theta)
     cp, sp = np.cos(psi), np.sin(psi)
@@ -46,4 +45,3 @@ def truth_rows(x, rod, rodv, pg, flows_in, flows_out, open_time, period_s):
         out[7, i] = flows_in[i]
         out[8, i] = flows_out[i]
         out[9, i] = open_time[i] / period_s
-    return out
