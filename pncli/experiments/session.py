@@ -11,6 +11,7 @@ session's :meth:`~pncli.recorder.Recorder.tick_writer`).
 from __future__ import annotations
 
 import copy
+import math
 import time
 from operator import attrgetter, itemgetter
 from typing import Callable
@@ -131,10 +132,10 @@ class Session:
         lo_m, hi_m = -self.stroke_guard_m, self.stroke_m + self.stroke_guard_m
         for s in self._ticks(n_ticks):
             t = s.t_s - self.t0_s
-            rod = np.asarray(s.rod_m)
-            if not (np.isfinite(rod).all() and np.isfinite(s.pressure_Pa).all()):
+            rod = np.asarray(s.rod_m).tolist()   # 12 floats: Python's own checks are the cheapest
+            if not all(map(math.isfinite, rod + np.asarray(s.pressure_Pa).tolist())):
                 raise RunAborted(f"non-finite sensor reading at t = {t:.2f} s: valves vented")
-            if rod.min() < lo_m or rod.max() > hi_m:
+            if min(rod) < lo_m or max(rod) > hi_m:
                 raise RunAborted(f"rod reading outside the stroke at t = {t:.2f} s: valves vented")
             c0 = time.perf_counter()
             h_ref = ref(t)
