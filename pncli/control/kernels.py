@@ -8,7 +8,9 @@ stream of a closed-loop run.  Each block of Fig. 3 is one small function below, 
 in :mod:`pncli.control.position` and docs/control.md.
 
 The controller reads only the sensor sample (rods, pressures); the kernels are given
-nothing else of the rig but the controller's own nominal numbers.
+nothing else of the rig but the controller's own nominal numbers.  Matrix-vector products
+go through BLAS (``np.dot``) as NumPy's ``@`` does, so they give NumPy's bits; the two
+solves (LAPACK) and the sums written as loops agree with NumPy to round-off.
 
 Array layouts (all float64, C order)
 ------------------------------------
@@ -191,16 +193,8 @@ def known_force(rod, h, prm, base, plat, f):
 @njit(cache=True)
 def inertial_links(J, acc, M, m_n, f):
     """Adds the platform's inertia for the model's acceleration, less C2's share: ``J⁻ᵀ M a − m_n J a``."""
-    Ma = np.empty(6)
-    Ja = np.empty(6)
-    for i in range(6):
-        s = 0.0
-        t = 0.0
-        for j in range(6):
-            s += M[i, j] * acc[j]
-            t += J[i, j] * acc[j]
-        Ma[i] = s
-        Ja[i] = t
+    Ma = np.dot(M, acc)
+    Ja = np.dot(J, acc)
     JT = np.empty((6, 6))
     for i in range(6):
         for j in range(6):
@@ -295,11 +289,8 @@ def controller_step(prm, base, plat, L0, M, S_gr, x_gr, S_c1, x_c1, S_acc, x_acc
     sld = out[OUT_SL_D]
     v = out[OUT_SL]
     l_prev = state[ST_L_PREV]
+    sld[:] = np.dot(J, shd)
     for i in range(6):
-        a = 0.0
-        for j in range(6):
-            a += J[i, j] * shd[j]
-        sld[i] = a
         v[i] = (rod[i] - l_prev[i]) / T
         l_prev[i] = rod[i]
     # the known link forces, the observer and the phase lead

@@ -143,22 +143,37 @@ class SimulatedRig:
         self.x[31] = 0.0
 
     def set_link_force(self, func: Callable[[float], np.ndarray] | None) -> None:
-        """Apply compressive forces along the links, ``func(t) -> (6,) N`` (Fig. 9 test)."""
+        """Apply compressive forces along the links, ``func(t) -> (6,) N`` (Fig. 9 test).
+
+        ``func`` is a function of ``t`` alone: it is evaluated once per distinct ``t`` (a period's
+        step, sensors and truth read the same instant).
+        """
         self.link_force = func
 
     def _push(self, t):
         return float(self.finger.push_N(t)) if self.finger is not None else 0.0
 
     def _flink(self, t):
+        """The link forces at ``t`` (N, a fresh array)."""
         if self.link_force is None:
             return np.zeros(6)
-        return np.asarray(self.link_force(t), float).reshape(6)
+        return self._flink_in(t).copy()
 
     def _flink_in(self, t):
-        """:meth:`_flink` for the integrator (read only: no fresh zeros without a link force)."""
-        if self.link_force is None:
+        """:meth:`_flink`, read only: the zeros without a link force, else the value remembered for
+        ``t`` (the last few instants; the function is called once per distinct ``t``)."""
+        f = self.link_force
+        if f is None:
             return self._zeros6
-        return np.ascontiguousarray(self.link_force(t), dtype=float).reshape(6)
+        if self.__dict__.get("_flink_of") is not f:
+            self._flink_of, self._flink_memo = f, {}
+        memo = self._flink_memo
+        v = memo.get(t)
+        if v is None:
+            if len(memo) >= 4:
+                memo.clear()
+            v = memo[t] = np.array(f(t), dtype=float).reshape(6)
+        return v
 
     # -- stepping -----------------------------------------------------------------------
     def step(self, duties) -> None:
