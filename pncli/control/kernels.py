@@ -108,7 +108,7 @@ def block_step(S, x, u, y):
             x[i, j] = tmp[j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def duty_for_pressure(p_gauge, prm):
     """The valve inverse (feed-forward duty, 0..1) for mean gauge pressure ``p_gauge`` (Pa).
 
@@ -131,7 +131,7 @@ def duty_for_pressure(p_gauge, prm):
     return min(max(d, 0.0), 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def pressure_loop(p_cmd, p_meas, pi, prm, duty):
     """G_p: valve inverse feed-forward plus PI on the pressure error, anti-windup.
 
@@ -150,7 +150,7 @@ def pressure_loop(p_cmd, p_meas, pi, prm, duty):
         duty[i] = min(max(base + pi[i], 0.0), 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def gravity_links(h, prm, base, plat, f):
     """Axial link forces that carry the platform's weight at pose ``h``: ``f = J_t⁻ᵀ (−W_g)``.
 
@@ -182,7 +182,7 @@ def gravity_links(h, prm, base, plat, f):
     f[:] = np.linalg.solve(JtT, w)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def known_force(rod, h, prm, base, plat, f):
     """The link forces the controller knows, fed forward: return spring + the platform's weight."""
     gravity_links(h, prm, base, plat, f)
@@ -190,7 +190,7 @@ def known_force(rod, h, prm, base, plat, f):
         f[i] = prm[P_PRELOAD] + prm[P_RATE] * rod[i] + f[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def inertial_links(J, acc, M, m_n, f):
     """Adds the platform's inertia for the model's acceleration, less C2's share: ``J⁻ᵀ M a − m_n J a``."""
     Ma = np.dot(M, acc)
@@ -204,7 +204,7 @@ def inertial_links(J, acc, M, m_n, f):
         f[i] += a[i] - m_n * Ja[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _in_stroke(h, s, prm, base, plat, L0):
     """Every rod of pose ``s h`` inside the stroke by the margin."""
     hs = np.empty(6)
@@ -220,7 +220,7 @@ def _in_stroke(h, s, prm, base, plat, L0):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def clamp_to_stroke(h_d, prm, base, plat, L0):
     """The factor (≤ 1) that pulls ``h_d`` toward home until every rod is inside the stroke.
 
