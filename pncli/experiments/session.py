@@ -15,6 +15,7 @@ around the controller, in :meth:`Session._compliance_tick`, and records its esti
 from __future__ import annotations
 
 import copy
+import math
 import time
 from operator import attrgetter, itemgetter
 from typing import Callable
@@ -137,11 +138,13 @@ class Session:
         ``loop``: the compliance block stepped around the controller (:meth:`_compliance_tick`);
         None: position control, ``H_d = H_r``.
         """
+        lo_m, hi_m = -self.stroke_guard_m, self.stroke_m + self.stroke_guard_m
         for s in self._ticks(n_ticks):
             t = s.t_s - self.t0_s
-            if not np.all(np.isfinite(s.rod_m)) or not np.all(np.isfinite(s.pressure_Pa)):
+            rod = np.asarray(s.rod_m).tolist()   # 12 floats: Python's own checks are the cheapest
+            if not all(map(math.isfinite, rod + np.asarray(s.pressure_Pa).tolist())):
                 raise RunAborted(f"non-finite sensor reading at t = {t:.2f} s: valves vented")
-            if np.any(s.rod_m < -self.stroke_guard_m) or np.any(s.rod_m > self.stroke_m + self.stroke_guard_m):
+            if min(rod) < lo_m or max(rod) > hi_m:
                 raise RunAborted(f"rod reading outside the stroke at t = {t:.2f} s: valves vented")
             c0 = time.perf_counter()
             h_ref = ref(t)

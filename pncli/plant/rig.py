@@ -15,11 +15,12 @@ from typing import Callable
 import numpy as np
 
 from pncli.errors import SimulationDiverged
-from pncli.kinematics._kernels import rot_rpy, rpy_rate_matrix
+from pncli.kinematics._kernels import rot_rpy
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant import core
 from pncli.plant.params import RigParams
 from pncli.plant.sensors import SensorModel
+from pncli.plant.truth import truth_rows
 
 __all__ = ["SimulatedRig", "FingerContact", "shell_normal", "warm_up"]
 
@@ -71,6 +72,8 @@ class SimulatedRig:
         self.finger: FingerContact | None = None
         self.link_force: Callable[[float], np.ndarray] | None = None
         self._fing = np.zeros(10)
+        self._zeros6 = np.zeros(6)   # the link forces without a link-force function (read only)
+        self._aux_key = self._aux_val = None
         self.rk4_steps = 0
         self.reset(initial)
 
@@ -140,16 +143,37 @@ class SimulatedRig:
         self.x[31] = 0.0
 
     def set_link_force(self, func: Callable[[float], np.ndarray] | None) -> None:
-        """Apply compressive forces along the links, ``func(t) -> (6,) N`` (Fig. 9 test)."""
+        """Apply compressive forces along the links, ``func(t) -> (6,) N`` (Fig. 9 test).
+
+        ``func`` is a function of ``t`` alone: it is evaluated once per distinct ``t`` (a period's
+        step, sensors and truth read the same instant).
+        """
         self.link_force = func
 
     def _push(self, t):
         return float(self.finger.push_N(t)) if self.finger is not None else 0.0
 
     def _flink(self, t):
+        """The link forces at ``t`` (N, a fresh array)."""
         if self.link_force is None:
             return np.zeros(6)
-        return np.asarray(self.link_force(t), float).reshape(6)
+        return self._flink_in(t).copy()
+
+    def _flink_in(self, t):
+        """:meth:`_flink`, read only: the zeros without a link force, else the value remembered for
+        ``t`` (the last few instants; the function is called once per distinct ``t``)."""
+        f = self.link_force
+        if f is None:
+            return self._zeros6
+        if self.__dict__.get("_flink_of") is not f:
+            self._flink_of, self._flink_memo = f, {}
+        memo = self._flink_memo
+        v = memo.get(t)
+        if v is None:
+            if len(memo) >= 4:
+                memo.clear()
+            v = memo[t] = np.array(f(t), dtype=float).reshape(6)
+        return v
 
     # -- stepping -----------------------------------------------------------------------
     def step(self, duties) -> None:
@@ -186,22 +210,32 @@ class SimulatedRig:
                                      f"{bad[:6]} not finite): stopped for safety, valves vented")
 
     def _aux(self):
-        t = self.t_s
-        return core.aux_outputs(self.x, self._valve_now, self._push(t), self._flink(t), self.prm,
-                                self._base, self._plat, self._L0, self._fing)
+        """:func:`core.aux_outputs` now, evaluated once per state: :meth:`measure` and :meth:`truth`
+        of one period share it (the key is everything it reads that can change)."""
+        key = (self.k, self.x.tobytes(), self._valve_now.tobytes(), self._fing.tobytes(), self.finger,
+               self.link_force)
+        if key != self._aux_key:
+            t = self.t_s
+            self._aux_val = core.aux_outputs(self.x, self._valve_now, self._push(t), self._flink_in(t), self.prm,
+                                             self._base, self._plat, self._L0, self._fing)
+            self._aux_key = key
+        return self._aux_val
 
     def measure(self):
         """Sensor readings now: rods (m), gauge pressures (Pa), force sensor (N)."""
         rod, _, pg, fpad, _ = self._aux()
-        force = fpad if self.finger is not None else float(np.sum(self._flink(self.t_s)))
+        if self.finger is not None:
+            force = fpad
+        else:
+            force = 0.0 if self.link_force is None else float(np.sum(self._flink(self.t_s)))
         return self.sensors.read(rod, pg, force)
 
     def truth(self) -> dict:
         """Ground truth now (record and evaluation only; a real rig has none of it)."""
         rod, rodv, pg, fpad, cp = self._aux()
-        h = self.x[0:6].copy()
-        E = rpy_rate_matrix(h[3], h[4], h[5])
-        hdot = np.concatenate([self.x[6:9], np.linalg.solve(E, self.x[9:12])])
+        rows = np.empty((10, 6))
+        truth_rows(self.x, rod, rodv, pg, self._flows_in, self._flows_out, self._open_time, self.period_s, rows)
+        h, hdot, rod, rodv, pg, temp, mass, m_in, m_out, open_frac = rows
         return {
             "t_s": self.t_s,
             "h": h,
@@ -209,13 +243,13 @@ class SimulatedRig:
             "rod_m": rod,
             "rod_velocity_m_per_s": rodv,
             "pressure_Pa": pg,
-            "temperature_K": self.x[18:24].copy(),
-            "air_mass_kg": self.x[12:18].copy(),
-            "mdot_in_kg_per_s": self._flows_in.copy(),
-            "mdot_out_kg_per_s": self._flows_out.copy(),
-            "valve_open_fraction": self._open_time / self.period_s,
+            "temperature_K": temp,
+            "air_mass_kg": mass,
+            "mdot_in_kg_per_s": m_in,
+            "mdot_out_kg_per_s": m_out,
+            "valve_open_fraction": open_frac,
             "finger_force_N": float(fpad) if self.finger is not None else 0.0,
-            "contact_point_m": cp if self.finger is not None else np.zeros(3),
+            "contact_point_m": cp.copy() if self.finger is not None else np.zeros(3),
             "link_force_N": self._flink(self.t_s),
         }
 
