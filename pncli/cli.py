@@ -208,8 +208,10 @@ def run_all(as_json, **kw):
 @click.option("--calibration", type=click.Path(), default=None, help="Calibration from `pncli identify --save`.")
 @click.option("--rig", default=None, metavar="paper|light|PATH",
               help="Rig: a preset (paper, the default; light) or a rig file PATH.")
+@click.option("--figures", is_flag=True, help="Every point also draws its own figures (default: only sweep.png; "
+              "`pncli plot` draws a point's from its record).")
 @click.option("--json", "as_json", is_flag=True, help="Print the table as JSON records.")
-def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration, rig, as_json):
+def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration, rig, figures, as_json):
     """Run EXPERIMENT over a grid of parameters, each point with its own record.
 
     EXPERIMENT is an experiment name, or a sweep plan file (experiments/sweep-*.toml with
@@ -245,7 +247,8 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
     bar = None if as_json or not sys.stderr.isatty() else _Progress(n, f"{'sweep ' + experiment:>18s}")
     try:
         res = run_sweep(experiment, grid, out, scheduler=scheduler, workers=workers, seed=seed,
-                        config=config, progress=bar.update if bar else None, calibration=calibration, rig=rig)
+                        config=config, progress=bar.update if bar else None, calibration=calibration, rig=rig,
+                        figures=figures)
     finally:
         if bar:
             bar.close()

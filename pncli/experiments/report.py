@@ -1,4 +1,4 @@
-"""``pncli run all``: every experiment in order, and ``report.md`` beside the paper's numbers.
+"""``pncli run all``: every experiment and both sweeps on every core, and ``report.md`` beside the paper's numbers.
 
 The report has one row per quantity the paper gives or claims, with the columns
 paper | pncli | difference | check, then every figure of every run.
@@ -188,36 +188,96 @@ def run_all(kw: dict, as_json: bool) -> dict:
         lock.release()
 
 
+def _run_one(name: str, overrides: dict, args: dict) -> dict:
+    """Task of a worker process: one experiment run under the run contract (no progress bar)."""
+    from pncli.cli_common import execute_run
+    return execute_run(name, True, dict(overrides), **args)
+
+
 def _run_all_in(root: Path, stamp: str, plans, kw: dict, as_json: bool, t0: float) -> dict:
+    """The experiments and both sweeps on one pool of worker processes (one per core).
+
+    The runs that do not need identify's calibration start at once; those that do (and
+    the sweeps' points) once identify has finished and its calibration is saved.  The
+    report lists them in :data:`RUN_ALL_ORDER` whatever order they finished in.  An
+    interrupt (Ctrl-C, SIGTERM, SIGHUP) stops every run in flight as it stops one run
+    (valves vented, record finalised), runs nothing more and writes the report of what
+    finished (exit 130).
+    """
     import time
-    from pncli.cli_common import execute_run, exit_code_of, sweep_exit_code, worst_exit_code
+    from concurrent.futures import FIRST_COMPLETED, wait
+    from pncli.cli_common import Progress, _interactive, exit_code_of, sweep_exit_code, worst_exit_code
     from pncli.estimation.cli import save_from_summary
-    from pncli.sweep import run_sweep
+    from pncli.experiments.signals import terminate_as_interrupt
+    from pncli.sweep.pool import RunPool
+    from pncli.sweep.run import start_sweep
     cal_path = root / "calibration.toml"
-    summaries = []
-    for label, name, overrides, uses_cal in RUN_ALL_ORDER:
-        args = dict(kw, out=root / label, calibration=str(cal_path) if uses_cal and cal_path.is_file() else
+    n_points = sum(len(grid.points()) for _, _, grid in plans)
+    bar = Progress(len(RUN_ALL_ORDER) + n_points, f"{'run all':>18s}") \
+        if not as_json and _interactive() else None
+    tick = bar.update if bar is not None else None
+
+    def args_for(label: str, uses_cal: bool) -> dict:
+        return dict(kw, out=root / label, calibration=str(cal_path) if uses_cal and cal_path.is_file() else
                     kw.get("calibration"))
-        try:
-            s = execute_run(name, True if as_json else False, dict(overrides), **args)
-        except SystemExit:  # pragma: no cover - execute_run does not exit; report_run does
-            raise
+
+    futures: dict = {}      # label -> future
+    started: list = []      # (plan, experiment, grid, PendingSweep)
+    sweeps = []
+    interrupted = False
+    try:
+        with terminate_as_interrupt(), RunPool() as pool:
+            for label, name, overrides, uses_cal in RUN_ALL_ORDER:
+                if not uses_cal:
+                    futures[label] = pool.submit(_run_one, name, overrides, args_for(label, False))
+            waiting = dict((f, label) for label, f in futures.items())
+            dependents = [r for r in RUN_ALL_ORDER if r[3]]
+            while waiting:
+                done, _ = wait(list(waiting), return_when=FIRST_COMPLETED)
+                for fut in done:
+                    label = waiting.pop(fut)
+                    s = fut.result()
+                    if tick:
+                        tick(1)
+                    name = next(r[1] for r in RUN_ALL_ORDER if r[0] == label)
+                    if name == "identify":
+                        if s["status"] == "completed":
+                            # the bar is identify's own coherence check (checks.coherence_min of its file)
+                            thr = next(float(c["limit"]) for c in s["checks"] if c["name"] == "coherence_min")
+                            try:
+                                save_from_summary(s, cal_path, thr)
+                            except Exception as exc:  # noqa: BLE001 - the report says so
+                                s.setdefault("notes", []).append(f"calibration not saved: {exc}")
+                        for dlabel, dname, doverrides, _ in dependents:
+                            futures[dlabel] = pool.submit(_run_one, dname, doverrides, args_for(dlabel, True))
+                            waiting[futures[dlabel]] = dlabel
+                        for plan, exp, grid in plans:
+                            started.append((plan, exp, grid, start_sweep(
+                                exp, grid, root / Path(plan).stem, seed=kw.get("seed", 0),
+                                calibration=str(cal_path) if cal_path.is_file() else None, rig=kw.get("rig"),
+                                pool=pool, progress=tick)))
+                        dependents = []
+            while started:
+                plan, exp, grid, pending = started[0]
+                res = pending.result()
+                started.pop(0)
+                sweeps.append({"plan": plan, "experiment": exp, "grid": grid.axes, "parquet": str(res.parquet),
+                               "figure": str(res.figure) if res.figure else None, "table": res.table})
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        for *_, pending in started:
+            pending.close()
+        if bar is not None:
+            bar.close()
+    summaries = []
+    for label, _name, _overrides, _uses_cal in RUN_ALL_ORDER:
+        fut = futures.get(label)
+        if fut is None or fut.cancelled() or not fut.done() or fut.exception() is not None:
+            continue
+        s = fut.result()
         s["label"] = label
         summaries.append(s)
-        if name == "identify" and s["status"] == "completed":
-            # the bar is identify's own coherence check (checks.coherence_min of its file)
-            thr = next(float(c["limit"]) for c in s["checks"] if c["name"] == "coherence_min")
-            try:
-                save_from_summary(s, cal_path, thr)
-            except Exception as exc:  # noqa: BLE001 - the report says so
-                s.setdefault("notes", []).append(f"calibration not saved: {exc}")
-    sweeps = []
-    for plan, exp, grid in plans:
-        axes = grid.axes
-        res = run_sweep(exp, grid, root / Path(plan).stem, seed=kw.get("seed", 0),
-                        calibration=str(cal_path) if cal_path.is_file() else None, rig=kw.get("rig"))
-        sweeps.append({"plan": plan, "experiment": exp, "grid": axes, "parquet": str(res.parquet),
-                       "figure": str(res.figure) if res.figure else None, "table": res.table})
     g_rows, g_checks = _geometry_rows(kw.get("rig"))
     checks = g_checks + [dict(c, name=f"{s['label']}.{c['name']}") for s in summaries for c in s["checks"]]
     wall = time.perf_counter() - t0
@@ -251,7 +311,7 @@ def _run_all_in(root: Path, stamp: str, plans, kw: dict, as_json: bool, t0: floa
     sweep_codes = [130 if sweep_exit_code(sw["table"]) == 130 else
                    3 if (sw["table"]["status"] == "failed").any() else 0 for sw in sweeps]
     code = worst_exit_code([exit_code_of(s) for s in summaries] + sweep_codes
-                           + [0 if all(c["passed"] for c in checks) else 1])
+                           + [0 if all(c["passed"] for c in checks) else 1] + ([130] if interrupted else []))
     combined = {"experiments": summaries, "checks": checks, "report": str(report), "log": str(root),
                 "wall_s": round(wall, 1), "exit_code": code,
                 "sweeps": [{k: v for k, v in sw.items() if k != "table"} for sw in sweeps]}

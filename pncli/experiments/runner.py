@@ -65,6 +65,8 @@ class RunOptions:
     view_connect: str | None = None
     view_save: str | None = None
     foxglove_server: str | None = None
+    #: Draw the run's figures (sweep points do not, unless asked).
+    figures: bool = True
 
 
 @dataclass
@@ -475,7 +477,7 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
         return _finish_after_write_failure(rec, run_dir, rec_path, exp_cls.name, opts, t_end)
     figs = []
     try:
-        if status == "completed" and reader is not None:
+        if status == "completed" and reader is not None and opts.figures:
             # the same messages the analysis read: the figures need no second pass over the file
             from pncli.plotting.style import output
             with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"), \

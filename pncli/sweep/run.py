@@ -20,7 +20,8 @@ import pandas as pd
 from pncli.errors import PncliError
 from pncli.sweep.grid import Grid
 
-__all__ = ["SweepResult", "run_sweep", "run_point", "validate_points", "check_sweep_out"]
+__all__ = ["SweepResult", "PendingSweep", "run_sweep", "start_sweep", "run_point", "validate_points",
+           "check_sweep_out"]
 
 
 def validate_points(experiment: str, grid: Grid, seed: int = 0, config: str | None = None,
@@ -56,8 +57,12 @@ def check_sweep_out(out, experiment: str) -> Path:
 
 
 def run_point(experiment: str, overrides: dict, out: str, seed: int, config: str | None,
-              calibration: str | None = None, rig: str | None = None) -> dict:
-    """Worker task: one experiment run (in a worker process); never raises."""
+              calibration: str | None = None, rig: str | None = None, figures: bool = False) -> dict:
+    """Worker task: one experiment run (in a worker process); never raises.
+
+    The point's own figures are drawn only when ``figures`` (the sweep's table and
+    figure do not need them; ``pncli plot`` draws them from the point's record).
+    """
     from pncli.experiments.registry import get_experiment
     from pncli.experiments.runner import RunOptions, run_experiment
     t0 = time.perf_counter()
@@ -65,7 +70,8 @@ def run_point(experiment: str, overrides: dict, out: str, seed: int, config: str
         # the sweep owns its point folders: a point left unfinished by a killed sweep is redone
         s = run_experiment(get_experiment(experiment),
                            RunOptions(experiment, config=config, overrides=overrides, out=Path(out), seed=seed,
-                                      calibration=calibration, rig=rig, progress=False, force=True))
+                                      calibration=calibration, rig=rig, progress=False, force=True,
+                                      figures=figures))
     except BaseException as exc:  # noqa: BLE001 - a point's failure is data
         s = {"experiment": experiment, "status": "failed", "reason": f"{type(exc).__name__}: {exc}",
              "metrics": {}, "checks": [], "log": out}
@@ -109,11 +115,29 @@ def _connect(scheduler: str | None, workers: int | None):
 
 def run_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | None = None,
               workers: int | None = None, seed: int = 0, config: str | None = None, progress=None,
-              calibration: str | None = None, logs_dir: Path = Path("logs"), rig: str | None = None) -> SweepResult:
+              calibration: str | None = None, logs_dir: Path = Path("logs"), rig: str | None = None,
+              pool=None, figures: bool = False) -> SweepResult:
     """Run ``grid`` of ``experiment`` into ``out``; return the gathered table.
 
     ``out`` None: a new folder ``<logs_dir>/<time>-sweep-<experiment>[-N]``.  The folder is
     created (and locked for the sweep's lifetime) only once the cluster is reachable.
+    ``pool``: a :class:`pncli.sweep.pool.RunPool` (``pncli run all``'s worker processes)
+    to run the points on instead of a Dask cluster.  ``figures``: each point draws its own
+    figures too (default: only the sweep's figure).
+    """
+    return start_sweep(experiment, grid, out, scheduler=scheduler, workers=workers, seed=seed, config=config,
+                       progress=progress, calibration=calibration, logs_dir=logs_dir, rig=rig, pool=pool,
+                       figures=figures).result()
+
+
+def start_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | None = None,
+                workers: int | None = None, seed: int = 0, config: str | None = None, progress=None,
+                calibration: str | None = None, logs_dir: Path = Path("logs"), rig: str | None = None,
+                pool=None, figures: bool = False) -> "PendingSweep":
+    """As :func:`run_sweep`, but return once every point is submitted: ``.result()`` gathers.
+
+    Several sweeps started on one ``pool`` share its workers (no worker idles at the end
+    of one sweep while the other has points left).
     """
     from pncli.validate import claim_new_dir, claim_run_dir
     points = grid.points()
@@ -133,8 +157,9 @@ def run_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | No
             except json.JSONDecodeError:
                 pass
         todo.append(pt)
-    results = list(done)
-    client, cluster = _connect(scheduler, workers) if todo else (None, None)
+    client = cluster = None
+    if todo and pool is None:
+        client, cluster = _connect(scheduler, workers)
     try:
         lock = claim_new_dir(logs_dir, f"sweep-{experiment}") if out is None else \
             claim_run_dir(out, "--out", check_markers=False)
@@ -145,34 +170,80 @@ def run_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | No
             cluster.close()
         raise
     out = lock.folder
+    sweep = PendingSweep(experiment, grid, out, points, todo, done, lock, client, cluster, progress)
     try:
-        return _run_claimed(experiment, grid, out, points, todo, done, results, client, cluster, seed, config,
-                            calibration, progress, rig)
-    finally:
-        lock.release()
+        args = (seed, config, str(calibration) if calibration else None, rig, figures)
+        if pool is not None:
+            sweep.futures = {pool.submit(run_point, experiment, pt, str(out / Grid.point_id(pt)), *args): pt
+                             for pt in todo}
+        elif todo:
+            sweep.futures = {client.submit(run_point, experiment, pt, str(out / Grid.point_id(pt)), *args,
+                                           pure=False,
+                                           key=f"pncli-{experiment}-{Grid.point_id(pt)}-{time.time_ns()}"): pt
+                             for pt in todo}
+    except BaseException:
+        sweep.close()
+        raise
+    return sweep
 
 
-def _run_claimed(experiment, grid, out, points, todo, done, results, client, cluster, seed, config,
-                 calibration, progress, rig=None) -> SweepResult:
-    if todo:
-        try:
-            from dask.distributed import as_completed
-            futs = {client.submit(run_point, experiment, pt, str(out / Grid.point_id(pt)), seed, config,
-                                  str(calibration) if calibration else None, rig, pure=False, key=f"pncli-{experiment}-{Grid.point_id(pt)}-{time.time_ns()}"): pt
-                    for pt in todo}
-            for fut in as_completed(futs):
-                pt = futs[fut]
-                try:
-                    s = fut.result()
-                except Exception as exc:  # noqa: BLE001 - worker died
-                    s = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}", "metrics": {}, "checks": []}
-                results.append((pt, s))
-                if progress:
-                    progress(1)
-        finally:
+class PendingSweep:
+    """A sweep whose points are submitted (:func:`start_sweep`); :meth:`result` gathers them."""
+
+    def __init__(self, experiment, grid, out, points, todo, done, lock, client, cluster, progress):
+        self.experiment, self.grid, self.out, self.points = experiment, grid, out, points
+        self.todo, self.done, self.lock, self.progress = todo, done, lock, progress
+        self.client, self.cluster = client, cluster
+        self.futures: dict = {}
+
+    def close(self) -> None:
+        """Cancel what has not run, close the sweep's own cluster, release the folder."""
+        futures, self.futures = self.futures, {}
+        for fut in futures:
+            if not fut.done():
+                fut.cancel()
+        if self.client is not None:
+            client, self.client = self.client, None
             client.close()
-            if cluster is not None:
-                cluster.close()
+        if self.cluster is not None:
+            cluster, self.cluster = self.cluster, None
+            cluster.close()
+        if self.lock is not None:
+            lock, self.lock = self.lock, None
+            lock.release()
+
+    def result(self) -> SweepResult:
+        """Wait for every point; the table (Parquet), the sweep's figure, ``sweep.json``."""
+        results = list(self.done)
+        try:
+            if self.futures:
+                if self.client is not None:
+                    from dask.distributed import as_completed
+                else:
+                    from concurrent.futures import as_completed
+                for fut in as_completed(self.futures):
+                    pt = self.futures[fut]
+                    try:
+                        s = fut.result()
+                    except Exception as exc:  # noqa: BLE001 - worker died
+                        s = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}", "metrics": {},
+                             "checks": []}
+                    results.append((pt, s))
+                    if self.progress:
+                        self.progress(1)
+            self.futures = {}
+            if self.client is not None:   # the cluster is not needed for the table
+                client, self.client = self.client, None
+                client.close()
+                if self.cluster is not None:
+                    cluster, self.cluster = self.cluster, None
+                    cluster.close()
+            return _gather(self.experiment, self.grid, self.out, self.points, self.todo, self.done, results)
+        finally:
+            self.close()
+
+
+def _gather(experiment, grid, out, points, todo, done, results) -> SweepResult:
     rows = []
     for pt, s in results:
         row = dict(pt)

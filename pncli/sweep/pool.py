@@ -1,0 +1,116 @@
+"""Worker processes for ``pncli run all``: the experiments and both sweeps on every core.
+
+:class:`RunPool` is a :class:`concurrent.futures.ProcessPoolExecutor` (forked workers:
+they start with the parent's imports, numba's compiled kernels included) whose workers
+behave like a ``pncli run`` towards signals: a run in a worker runs in that process's
+main thread, so an interrupt reaches it as ``KeyboardInterrupt`` and it vents the
+valves and finalises its record as after Ctrl-C.  The workers sit in their own process
+group, so a Ctrl-C at the terminal reaches only the parent, which passes it on once
+(:meth:`RunPool.interrupt`) to the workers that are running something; an idle worker
+ignores it (a worker killed by a signal would break the whole pool, failing the runs
+of the other workers).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+from concurrent.futures import Future, ProcessPoolExecutor, wait
+
+__all__ = ["RunPool", "cores"]
+
+#: In a worker: ``[busy]`` while it runs a task.
+_BUSY = [False]
+
+
+def cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def _idle_or_raise(signum, _frame):
+    """A worker's handler of SIGINT, SIGTERM, SIGHUP outside a run (a run installs its own
+    for SIGTERM and SIGHUP): interrupt the task that is running, ignore it when idle."""
+    if _BUSY[0]:
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        from pncli.experiments.signals import Terminated
+        raise Terminated(signal.Signals(signum).name)
+
+
+def _init_worker() -> None:
+    os.setpgrp()   # the terminal's Ctrl-C goes to the parent, which passes it on
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, _idle_or_raise)
+
+
+def _task(fn, args, kwargs):
+    _BUSY[0] = True
+    try:
+        return fn(*args, **kwargs)
+    finally:
+        _BUSY[0] = False
+
+
+class RunPool:
+    """``workers`` forked processes (default: one per core) running pncli tasks.
+
+    Use as a context manager; :meth:`submit` as the executor's.  On leaving the block
+    with an exception (an interrupt included), tasks not started are cancelled and the
+    running ones are interrupted (:meth:`interrupt`) and waited for: every record is
+    finalised before the parent goes on.
+    """
+
+    def __init__(self, workers: int | None = None):
+        self.workers = int(workers or cores())
+        self._executor = ProcessPoolExecutor(max_workers=self.workers,
+                                             mp_context=multiprocessing.get_context("fork"),
+                                             initializer=_init_worker)
+        self._running: dict = {}
+        self._interrupted = False
+
+    def submit(self, fn, *args, **kwargs) -> Future:
+        """Run ``fn(*args, **kwargs)`` in a worker; its :class:`concurrent.futures.Future`."""
+        fut = self._executor.submit(_task, fn, args, kwargs)
+        self._running[fut] = True
+        fut.add_done_callback(lambda f: self._running.pop(f, None))
+        return fut
+
+    def interrupt(self, signum: int = signal.SIGINT) -> None:
+        """Cancel the tasks not started; pass ``signum`` to every worker, once (an idle
+        one ignores it, a running task stops as a run stops after Ctrl-C)."""
+        if self._interrupted:
+            return
+        self._interrupted = True
+        for fut in list(self._running):
+            fut.cancel()
+        for pid in list(getattr(self._executor, "_processes", {}) or {}):
+            try:
+                os.kill(pid, signum)
+            except OSError:
+                pass
+
+    def close(self, wait_for: bool = True) -> None:
+        """Wait for the running tasks (when ``wait_for``) and stop the workers."""
+        if wait_for:
+            wait(list(self._running))
+        self._executor.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> "RunPool":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc is not None:
+            from pncli.experiments.signals import Terminated
+            self.interrupt(signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)
+            try:
+                self.close()
+            except KeyboardInterrupt:   # a second Ctrl-C: stop waiting
+                self._executor.shutdown(wait=False, cancel_futures=True)
+        else:
+            self.close()
+        return False
