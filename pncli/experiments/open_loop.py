@@ -55,23 +55,37 @@ class OpenLoop(Experiment):
         ctx.session.run_duties(int(round(p.duration_s / ctx.cp.period_s)), pattern)
 
     def analyse(self, reader):
-        rods = reader.array("/sensors", "rod_m")
-        pr = reader.array("/sensors", "pressure_Pa")
-        return {"rod_max_m": float(rods.max()), "rod_min_m": float(rods.min()),
-                "pressure_max_Pa": float(pr.max())}, []
+        # streamed a chunk at a time: the same memory for a run of an hour as of a minute
+        rod_max, rod_min, p_max = -np.inf, np.inf, -np.inf
+        for a in reader.iter_arrays("/sensors", ("rod_m", "pressure_Pa")):
+            if len(a["rod_m"]):
+                rod_max = max(rod_max, float(a["rod_m"].max()))
+                rod_min = min(rod_min, float(a["rod_m"].min()))
+                p_max = max(p_max, float(a["pressure_Pa"].max()))
+        if rod_max == -np.inf:
+            rod_max = rod_min = p_max = float("nan")
+        return {"rod_max_m": rod_max, "rod_min_m": rod_min, "pressure_max_Pa": p_max}, []
 
     def figures(self, reader, out_dir: Path):
+        from pncli.plotting.decimate import MinMaxDecimator, bucket_size
         from pncli.plotting.style import legend_outside, new_figure, save
-        s = reader.table("/sensors")
-        t = s["t_s"].to_numpy()
-        rods = reader.array("/sensors", "rod_m") * 1e3
-        pr = reader.array("/sensors", "pressure_Pa") / 1e3
-        du = reader.array("/command", "duties")
+        # a long run is drawn from the min and max per bucket of samples (as many points
+        # as the figure has pixels), read a chunk at a time
+        sensors = MinMaxDecimator(bucket_size(reader.message_count("/sensors")))
+        for a in reader.iter_arrays("/sensors", ("t_s", "rod_m", "pressure_Pa")):
+            sensors.add(a["t_s"], np.hstack([a["rod_m"] * 1e3, a["pressure_Pa"] / 1e3]))
+        t, y = sensors.result(12)
+        rods, pr = y[:, :6], y[:, 6:12]
+        command = MinMaxDecimator(bucket_size(reader.message_count("/command")))
+        for a in reader.iter_arrays("/command", ("t_s", "duties")):
+            command.add(a["t_s"], a["duties"])
+        tc, du = command.result(6)
         fig, axs = new_figure(3, 1, w=7.2, h_per_row=1.9, sharex=True)
         for k, name in enumerate("abcdef"):
             axs[0, 0].plot(t, rods[:, k], lw=1, label=name)
             axs[1, 0].plot(t, pr[:, k], lw=1)
-            axs[2, 0].step(t, du[:, k], where="post", lw=1)
+            if du.shape[1] > k:
+                axs[2, 0].step(tc, du[:, k], where="post", lw=1)
         axs[0, 0].set_ylabel("rod displacement [mm]")
         legend_outside(axs[0, 0], title="link")
         axs[1, 0].set_ylabel("pressure, gauge [kPa]")

@@ -1,8 +1,12 @@
 """Reading a record back: :func:`open_record` and :class:`RecordReader`.
 
-The whole file is scanned once (see :mod:`pncli.recorder.scan`); messages are decoded
-per topic on demand with the schema embedded in the file (not pncli's own types), so
-a record stays readable after the spec changes.
+The file is scanned once, one record in memory at a time (see
+:mod:`pncli.recorder.scan`), noting where each chunk is and what it holds; a topic's
+messages are read back from the file chunk by chunk when asked for and decoded with the
+schema embedded in the file (not pncli's own types), so a record stays readable after
+the spec changes, and reading it takes memory for one chunk and the columns asked for,
+not for the whole record: :meth:`RecordReader.blocks` streams a topic's columns a chunk
+at a time (bounded memory for any length of run), :meth:`RecordReader.table` gathers them.
 """
 
 from __future__ import annotations
@@ -65,13 +69,19 @@ class RecordReader:
         if self.truncated:
             what = (f"{s.damaged_chunks} damaged chunk(s) skipped" if s.damaged_chunks else "truncated record")
             self.warning = (f"{self.path}: {what} ({s.problem}); read {s.chunks} complete "
-                            f"chunks, {len(s.messages)} messages; `pncli logs recover {self.path}` "
+                            f"chunks, {s.message_count} messages; `pncli logs recover {self.path}` "
                             f"finalises it")
-        self._by_topic: dict[str, list] = {}
-        for m in s.messages:
-            ch = s.channels.get(m.channel_id)
-            if ch is not None:
-                self._by_topic.setdefault(ch.topic, []).append(m)
+        #: topic -> ids of its channels that hold messages
+        self._topic_channels: dict[str, list[int]] = {}
+        self._counts: dict[str, int] = {}
+        for cid, k in s.counts.items():
+            ch = s.channels.get(cid)
+            if ch is not None and k:
+                self._topic_channels.setdefault(ch.topic, []).append(cid)
+                self._counts[ch.topic] = self._counts.get(ch.topic, 0) + k
+        #: log-time window of a view, ns (None: no bound)
+        self._lo: int | None = None
+        self._hi: int | None = None
         self._tables: dict[str, pd.DataFrame] = {}
         self._decoders = DecoderFactory()
         #: Log time of device time 0, ns (0 in ``pncli.record/1`` records, whose log times
@@ -81,12 +91,46 @@ class RecordReader:
     # -- topics and messages --------------------------------------------------------
     def topics(self) -> list[str]:
         """Topics holding at least one message, in the order of :data:`TOPICS`, then others."""
-        known = [t for t in TOPICS if t in self._by_topic]
-        return known + sorted(t for t in self._by_topic if t not in TOPICS)
+        known = [t for t in TOPICS if t in self._counts]
+        return known + sorted(t for t in self._counts if t not in TOPICS)
 
     def message_count(self, topic: str) -> int:
         """Number of messages on ``topic``."""
-        return len(self._by_topic.get(topic, ()))
+        return self._counts.get(topic, 0)
+
+    def _raw_blocks(self, topic: str):
+        """Lists of ``topic``'s raw messages, chunk by chunk, in log-time order, in the
+        view's window.  When the topic's chunks overlap in time (not in a pncli record)
+        they are gathered and sorted first."""
+        cids = self._topic_channels.get(topic)
+        if not cids:
+            return
+        lo, hi = self._lo, self._hi
+        spans = [(r.counts[c][1], r.counts[c][2]) for r in self._scan.chunk_refs for c in cids if c in r.counts]
+        ordered = (all(a[1] <= b[0] for a, b in zip(spans, spans[1:])) and len(cids) == 1
+                   and not any(m.channel_id in cids for m in self._scan.loose))
+        blocks = self._scan.iter_chunks(cids)
+        if not ordered:
+            blocks = [[m for b in blocks for m in b]]
+        for msgs in blocks:
+            if lo is not None or hi is not None:
+                msgs = [m for m in msgs if (lo is None or m.log_time >= lo) and (hi is None or m.log_time <= hi)]
+            msgs.sort(key=lambda m: m.log_time)
+            if msgs:
+                yield msgs
+
+    def _decoder(self, topic: str):
+        cid = self._topic_channels[topic][0]
+        ch = self._scan.channels[cid]
+        schema = self._scan.schemas.get(ch.schema_id)
+        try:
+            decode = self._decoders.decoder_for(ch.message_encoding, schema)
+        except Exception as e:
+            raise PncliError(f"{self.path}: cannot decode {topic}: {e}") from None
+        if decode is None:
+            raise PncliError(f"{self.path}: cannot decode {topic} "
+                             f"(message encoding {ch.message_encoding!r})")
+        return decode
 
     @cached_property
     def channels(self) -> dict[str, tuple[str, str, str]]:
@@ -107,26 +151,41 @@ class RecordReader:
         PncliError
             The topic's messages are not protobuf with an embedded schema.
         """
-        raw = sorted(self._by_topic.get(topic, ()), key=lambda m: m.log_time)
-        if not raw:
+        if topic not in self._topic_channels:
             return
-        ch = self._scan.channels[raw[0].channel_id]
-        schema = self._scan.schemas.get(ch.schema_id)
-        try:
-            decode = self._decoders.decoder_for(ch.message_encoding, schema)
-        except Exception as e:
-            raise PncliError(f"{self.path}: cannot decode {topic}: {e}") from None
-        if decode is None:
-            raise PncliError(f"{self.path}: cannot decode {topic} "
-                             f"(message encoding {ch.message_encoding!r})")
+        decode = self._decoder(topic)
         origin = self.time_origin_ns
-        for m in raw:
-            yield (m.log_time - origin) * 1e-9, decode(m.data)
+        for msgs in self._raw_blocks(topic):
+            for m in msgs:
+                yield (m.log_time - origin) * 1e-9, decode(m.data)
 
     def log_times_ns(self, topic: str) -> np.ndarray:
         """The MCAP log times of ``topic``'s messages, ns since the Unix epoch (wall clock
         in ``pncli.record/2``), sorted."""
-        return np.sort(np.array([m.log_time for m in self._by_topic.get(topic, ())], dtype=np.int64))
+        parts = [np.array([m.log_time for m in msgs], dtype=np.int64) for msgs in self._raw_blocks(topic)]
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+
+    def blocks(self, topic: str):
+        """``topic``'s table a chunk at a time: pandas tables with the columns of
+        :meth:`table`, in log-time order (for an analysis in bounded memory).
+
+        Raises
+        ------
+        PncliError
+            As :meth:`table`.
+        """
+        if topic in self._tables:
+            yield self._tables[topic]
+            return
+        if topic not in self._topic_channels:
+            if topic not in TOPICS:
+                raise PncliError(f"no topic {topic} in {self.path} (topics: {', '.join(self.topics())})")
+            return
+        decode = self._decoder(topic)
+        origin = self.time_origin_ns
+        for msgs in self._raw_blocks(topic):
+            times = np.array([(m.log_time - origin) * 1e-9 for m in msgs])
+            yield messages_to_table(topic, [decode(m.data) for m in msgs], times)
 
     def table(self, topic: str) -> pd.DataFrame:
         """One row per message: ``t_s`` then one column per field (arrays as ``f_0..f_k``).
@@ -140,13 +199,10 @@ class RecordReader:
         """
         if topic in self._tables:
             return self._tables[topic]
-        if topic not in self._by_topic:
-            if topic not in TOPICS:
-                raise PncliError(f"no topic {topic} in {self.path} (topics: {', '.join(self.topics())})")
+        parts = list(self.blocks(topic))
+        if not parts:
             return empty_table(topic)
-        pairs = list(self.messages(topic))
-        times = np.array([t for t, _ in pairs])
-        df = messages_to_table(topic, [m for _, m in pairs], times)
+        df = parts[0] if len(parts) == 1 else _concat(parts)
         self._tables[topic] = df
         return df
 
@@ -161,15 +217,15 @@ class RecordReader:
         PncliError
             No such field on that topic.
         """
-        df = self.table(topic)
-        if field in df.columns:
-            return df[[field]].to_numpy(dtype=float)
-        pat = re.compile(rf"^{re.escape(field)}_(\d+)$")
-        cols = sorted((int(m.group(1)), c) for c in df.columns if (m := pat.match(c)))
-        if not cols:
-            raise PncliError(f"no field {field!r} on {topic} in {self.path} "
-                             f"(columns: {', '.join(df.columns)})")
-        return df[[c for _, c in cols]].to_numpy(dtype=float)
+        return _field(self.table(topic), topic, field, self.path)
+
+    def iter_arrays(self, topic: str, fields):
+        """``topic``'s ``fields`` a chunk at a time, as :meth:`array` gives them (``t_s``
+        as ``(n,)``): dicts of field -> array, in log-time order.  Memory for one chunk
+        whatever the record's length (for the analysis of a long run)."""
+        fields = tuple(fields)
+        for df in self.blocks(topic):
+            yield {f: df["t_s"].to_numpy(float) if f == "t_s" else _field(df, topic, f, self.path) for f in fields}
 
     def view(self, start_s: float | None = None, end_s: float | None = None,
              topics=None) -> "RecordReader":
@@ -193,22 +249,51 @@ class RecordReader:
         keep = None
         if topics is not None:
             keep = list(dict.fromkeys(topics))
-            missing = [t for t in keep if t not in self._by_topic]
+            missing = [t for t in keep if t not in self._counts]
             if missing:
                 raise PncliError(f"no topic {', '.join(missing)} in {self.path} "
                                  f"(topics: {', '.join(self.topics())})")
         lo = None if start_s is None else self.time_origin_ns + round(float(start_s) * 1e9)
         hi = None if end_s is None else self.time_origin_ns + round(float(end_s) * 1e9)
         out = copy.copy(self)
-        out._by_topic = {t: [m for m in ms if (lo is None or m.log_time >= lo) and (hi is None or m.log_time <= hi)]
-                         for t, ms in self._by_topic.items() if keep is None or t in keep}
-        out._by_topic = {t: ms for t, ms in out._by_topic.items() if ms}
+        if lo is not None:
+            out._lo = lo if self._lo is None else max(lo, self._lo)
+        if hi is not None:
+            out._hi = hi if self._hi is None else min(hi, self._hi)
         out._tables = {}
+        out._topic_channels = {t: c for t, c in self._topic_channels.items() if keep is None or t in keep}
+        out._counts = {}
+        for t in out._topic_channels:
+            k = self._counts[t] if out._lo is None and out._hi is None else \
+                sum(len(b) for b in out._raw_blocks(t))
+            if k:
+                out._counts[t] = k
+        out._topic_channels = {t: c for t, c in out._topic_channels.items() if t in out._counts}
         return out
 
     def __repr__(self) -> str:
         flag = ", truncated" if self.truncated else ""
         return f"RecordReader({str(self.path)!r}, status={self.status!r}{flag})"
+
+
+def _field(df: pd.DataFrame, topic: str, field: str, path) -> np.ndarray:
+    """The columns of ``field`` in a table of ``topic`` as an ``(n, k)`` float array."""
+    if field in df.columns:
+        return df[[field]].to_numpy(dtype=float)
+    pat = re.compile(rf"^{re.escape(field)}_(\d+)$")
+    cols = sorted((int(m.group(1)), c) for c in df.columns if (m := pat.match(c)))
+    if not cols:
+        raise PncliError(f"no field {field!r} on {topic} in {path} "
+                         f"(columns: {', '.join(df.columns)})")
+    return df[[c for _, c in cols]].to_numpy(dtype=float)
+
+
+def _concat(parts: list) -> pd.DataFrame:
+    """Blocks of one topic's table as one table (columns in their first order, a column a
+    block lacks NaN there)."""
+    cols = list(dict.fromkeys(c for p in parts for c in p.columns))
+    df = pd.concat(parts, ignore_index=True)
+    return df[cols] if list(df.columns) != cols else df
 
 
 def open_record(path) -> RecordReader:

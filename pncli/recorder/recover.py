@@ -90,7 +90,7 @@ def _rewrite(s, tmp: Path) -> None:
                                                   schema_ids.get(ch.schema_id, 0), dict(ch.metadata))
         end_ns = 0
         origin_ns = md.time_origin_ns(md.decode(dict(next(r for r in s.metadata if r.name == "run").metadata)))
-        for m in s.messages:
+        for m in s.iter_messages():
             if m.channel_id not in channel_ids:
                 continue
             w.add_message(channel_ids[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
