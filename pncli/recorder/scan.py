@@ -121,8 +121,7 @@ class Scan:
                 f.seek(ref.offset)
                 data = f.read(ref.length)
                 body = _chunk_body(Chunk.read(ReadDataStream(BytesIO(memoryview(data)[9:]))))
-                msgs = [m for m in _chunk_records(body, None) if isinstance(m, Message)
-                        and (want is None or m.channel_id in want)]
+                msgs = [m for m in _chunk_records(body, None, want) if isinstance(m, Message)]
                 if msgs:
                     yield msgs
         loose = [m for m in self.loose if want is None or m.channel_id in want]
@@ -152,23 +151,26 @@ def _chunk_body(chunk: Chunk) -> bytes:
     return stream.read(n)
 
 
-def _chunk_records(body: bytes, index):
-    """The records of a decompressed chunk: Message objects (and schemas, channels).
+def _chunk_records(body: bytes, index, want=None):
+    """The records of a decompressed chunk: its schemas and channels, and the Message
+    objects of the channels in ``want`` (None: every channel; an empty set: none).
 
     ``index``: a dict channel id -> [count, earliest, latest log time] to fill, or None.
     """
     pos, n, out = 0, len(body), []
     unpack = _MESSAGE_HEAD.unpack_from
+    keep_all = want is None
     while pos + 9 <= n:
         opcode = body[pos]
         length = int.from_bytes(body[pos + 1:pos + 9], "little")
         start, end = pos + 9, pos + 9 + length
         if end > n:
             raise ValueError("chunk record runs past the chunk's end")
-        if opcode == Opcode.MESSAGE:
+        if opcode == 0x05:   # Opcode.MESSAGE
             cid, seq, log_time, publish_time = unpack(body, start)
-            out.append(Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
-                               data=body[start + 22:end]))
+            if keep_all or cid in want:
+                out.append(Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
+                                   data=body[start + 22:end]))
             if index is not None:
                 c = index.get(cid)
                 if c is None:
@@ -250,7 +252,7 @@ def _scan(f, n: int, path: Path, messages: bool) -> Scan:
                 body = f.read(length)
                 if opcode == Opcode.CHUNK:
                     chunk = Chunk.read(ReadDataStream(BytesIO(body)))
-                    inner = _chunk_records(_chunk_body(chunk), counts)
+                    inner = _chunk_records(_chunk_body(chunk), counts, frozenset())
                 elif opcode == Opcode.MESSAGE:
                     rec = Message.read(ReadDataStream(BytesIO(body)), length)
                 else:
