@@ -335,6 +335,7 @@ class PoseCodec:
     defaults = {"h": "None"}
 
     def __init__(self, centre_height_m: float, parent: str = "base", child: str = "platform"):
+        self.centre_height_m, self.parent, self.child = float(centre_height_m), parent, child
         self.encode = _pose_encoder(float(centre_height_m), parent, child)
 
     def lines(self, p: str = "") -> list[str]:

@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from pncli import __version__
+from pncli.recorder import batch as _batch
 from pncli.recorder import fox_scene
 from pncli.recorder import metadata as md
 from pncli.recorder import wire
@@ -282,6 +283,10 @@ class Recorder:
         #: Callables ``f(t_s, text, level)`` told of every event (e.g. a live view).
         self.event_listeners: list = []
         self._server = None
+        #: ``[the batch of a tick writer holding ticks not written yet, or None]``
+        self._active: list = [None]
+        #: ``[ticks per batch]`` (fewer while serving Foxglove live)
+        self._batch_ticks = [_batch.BATCH_TICKS]
         self._origin_ns = int(time.time_ns() if time_origin_ns is None else time_origin_ns)
         self._last[0] = self._origin_ns
         comp = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
@@ -368,6 +373,10 @@ class Recorder:
         return codec
 
     def _put(self, topic: str, ns: int, data: bytes) -> None:
+        b = self._active[0]
+        if b is not None and b.rows:   # after the ticks it followed
+            b.extras.append((len(b.rows), topic, ns, data))
+            return
         slot = self._slot(topic)
         log = slot[1] or self._open(topic)
         if ns > self._last[0]:
@@ -408,11 +417,50 @@ class Recorder:
         """
         parts = [(topic, self._tick_codec(topic), tuple(names), self._slot(topic),
                   partial(self._open, topic)) for topic, names in messages]
-        write = wire.tick_writer(parts, self._last, self._origin_ns)
+        direct = wire.tick_writer(parts, self._last, self._origin_ns)
+        encoders = _batch.batch_parts(parts)
+        write = direct if encoders is None else self._batched(parts, encoders, direct)
         topics = [topic for topic, _ in messages]
         if self._legs is None or "/tf" not in topics:
             return write
         return self._with_legs(write, topics.index("/tf"))
+
+    def _batched(self, parts, encoders, direct):
+        """The tick writer that buffers ticks (:mod:`pncli.recorder.batch`); ``direct`` writes a
+        tick of unusual values (after the ticks buffered), message by message."""
+        b = _batch.TickBatch(parts, encoders)
+        active = self._active
+
+        def switch():
+            if self.finished:
+                raise RuntimeError(f"record {self.path} is already finished")
+            self._drain()
+            active[0] = b
+
+        def slow(t_s, *values):
+            self._drain()
+            return direct(t_s, *values)
+
+        return _batch.batch_writer(parts, encoders, b, self._origin_ns, switch, self._drain, slow,
+                                   self._batch_ticks, active)
+
+    def _drain(self) -> None:
+        """Encode and write the ticks buffered (and what was logged between them), in order."""
+        b = self._active[0]
+        if b is None or not (b.rows or b.extras):
+            return
+        with _signals_deferred():
+            items = b.take()
+            last = self._last
+            for topic, slot, open_channel, data, ns in items:
+                if slot is None:
+                    slot = self._slot(topic)
+                    open_channel = partial(self._open, topic)
+                log = slot[1] or open_channel()
+                if ns > last[0]:
+                    last[0] = ns
+                slot[0] += 1
+                log(data, ns)
 
     def _with_legs(self, write, i: int):
         """``write`` followed, every :attr:`_legs_period_ns`, by ``/legs`` from the pose
@@ -598,6 +646,8 @@ class Recorder:
                     ns = max(rec._last[0], rec._origin_ns)
                     rec._put("/scene", ns, fox_scene.static_scene(rec._legs.geom, ns))
 
+        self._drain()
+        self._batch_ticks[0] = 4   # live: a batch every 40 ms of device time
         self._server = self._foxglove.start_server(name="pncli", host=host, port=int(port),
                                                    context=self._context, server_listener=_Listener())
         return self._server
@@ -608,6 +658,7 @@ class Recorder:
         Everything logged so far is then readable by ``open_record``.
         """
         if not self.finished:
+            self._drain()
             self._writer.flush()
 
     # -- finishing ----------------------------------------------------------------
@@ -635,6 +686,8 @@ class Recorder:
         done = False
         try:
             with _signals_deferred():
+                self._drain()   # the ticks buffered go first
+                self._active[0] = None   # a tick writer called from now on raises (switch)
                 self.finished = True
                 self.status = status
                 for slot in self._slots.values():
