@@ -96,22 +96,38 @@ class _Layout:
         self.masks.append((self.offsets[-1], width, lengths))
         return name, _varint_bytes(v, lengths, width), lengths + (0 if key is None else (lengths > 0))
 
-    def messages(self, rec: np.ndarray) -> list:
-        """The rows' bytes with the padding of the varints removed."""
+    def frame(self, rec: np.ndarray):
+        """The rows' bytes ``(n, size)`` uint8, which of them to keep (None: all: the varints'
+        padding is dropped) and each row's size once dropped."""
         flat = rec.view(np.uint8).reshape(len(rec), self.size)
         if not self.masks:
-            blob = flat.tobytes()
-            s = self.size
-            return [blob[i * s:(i + 1) * s] for i in range(len(rec))]
+            return flat, None, np.full(len(rec), self.size, dtype=np.int64)
         keep = np.ones((len(rec), self.size), dtype=bool)
         for off, width, lengths in self.masks:
             for j in range(width):
                 keep[:, off + j] = j < lengths
-        sizes = keep.sum(axis=1)
-        blob = flat[keep].tobytes()
-        ends = np.cumsum(sizes).tolist()
-        starts = [0] + ends[:-1]
-        return [blob[a:b] for a, b in zip(starts, ends)]
+        return flat, keep, keep.sum(axis=1)
+
+
+def _framed(cid: int, seq: np.ndarray, ns: np.ndarray):
+    """A layout starting with the MCAP message record's header; the name of its length field."""
+    lay = _Layout()
+    lay.add("u1", 0x05)
+    length = lay.add("<u8")
+    lay.add("<u2", cid)
+    lay.add("<u4")
+    lay.add("<u8")
+    lay.add("<u8")
+    return lay, length
+
+
+def _finish(lay: _Layout, length: str, rec: np.ndarray, seq: np.ndarray, ns: np.ndarray):
+    rec[lay.names[3]] = (seq & 0xFFFFFFFF).astype(np.uint32)
+    rec[lay.names[4]] = ns
+    rec[lay.names[5]] = ns
+    flat, keep, sizes = lay.frame(rec)
+    rec[length] = sizes - 9
+    return flat, keep, sizes
 
 
 def _u64(values) -> np.ndarray:
@@ -134,11 +150,13 @@ class _FlatPart:
         self.kinds = [kinds[n] for n in self.scalar_names]
         self.width = sum(self.array_lengths)
 
-    def encode(self, t: np.ndarray, F: np.ndarray, col: int, scalars: dict) -> list:
-        """The batch's messages of this topic: ``F[:, col:col + width]`` its arrays,
-        ``scalars`` name -> column of its scalars, ``t`` the times."""
+    def encode(self, t: np.ndarray, F: np.ndarray, col: int, scalars: dict, cid: int, seq, ns):
+        """The batch's messages of this topic as MCAP message records (see :meth:`_Layout.frame`):
+        ``F[:, col:col + width]`` its arrays, ``scalars`` name -> column of its scalars,
+        ``t`` the times, ``cid`` its channel, ``seq`` and ``ns`` the records' sequence
+        numbers and log times."""
         n = len(t)
-        lay = _Layout()
+        lay, len_field = _framed(cid, seq, ns)
         assign = []
         for key, name, double in self.fixed:
             lay.add("u1", key)
@@ -169,7 +187,7 @@ class _FlatPart:
         rec = lay.build(n)
         for name, value in assign:
             rec[name] = value
-        return lay.messages(rec)
+        return _finish(lay, len_field, rec, seq, ns)
 
 
 class _PosePart:
@@ -187,7 +205,8 @@ class _PosePart:
         self.centre = codec.centre_height_m
         self.frames = _string(0x12, codec.parent) + _string(0x1A, codec.child)
 
-    def encode(self, t, F, col, scalars, ns) -> list:
+    def encode(self, t, F, col, scalars, cid, seq, ns):
+        """As :meth:`_FlatPart.encode`."""
         h = F[:, col:col + 6]
         n = len(h)
         hr, hp, hy = h[:, 3] * 0.5, h[:, 4] * 0.5, h[:, 5] * 0.5
@@ -197,9 +216,8 @@ class _PosePart:
                           cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=1)
         bad = ~np.isfinite(h[:, 3:6]).all(axis=1)   # infinite angles: a NaN rotation, as the scalar path
         q[bad] = np.nan
-        ns = np.asarray(ns, dtype=np.int64)
         sec, nanos = ns // 1_000_000_000, ns % 1_000_000_000
-        lay = _Layout()
+        lay, len_field = _framed(cid, seq, ns)
         lay.add("u1", 0x0A)
         len_name = lay.add("u1")
         sname, sbytes, slen = lay.varint(sec.view(np.uint64), 0x08, omit_zero=True)
@@ -222,7 +240,7 @@ class _PosePart:
         rec[cols[0]], rec[cols[1]], rec[cols[2]] = h[:, 0], h[:, 1], h[:, 2] + self.centre
         for j, name in enumerate(qcols):
             rec[name] = q[:, j]
-        return lay.messages(rec)
+        return _finish(lay, len_field, rec, seq, ns)
 
 
 def batch_parts(parts):
@@ -268,47 +286,85 @@ class TickBatch:
     def __len__(self) -> int:
         return len(self.rows)
 
-    def take(self):
-        """The batch's messages in order, as (topic, slot, open_channel, data, ns); empties it."""
+    def take(self, channel):
+        """The batch's messages, framed, in order: ``(body, channel ids, log times, offsets)``.
+
+        ``channel(topic) -> (channel id, slot)``; each slot's count (the sequence number
+        of its channel's last message) is advanced.  Empties the batch.
+        """
+        from pncli.recorder.mcapfile import frame_message
         rows, pattern, extras = self.rows, self.pattern, self.extras
         self.rows, self.extras, self.pattern = [], [], None
-        if not rows:
-            return [(topic, None, None, data, ns) for _, topic, ns, data in extras]
         n = len(rows)
+        ex_recs = []
+        for r, topic, ens, data in extras:
+            cid, slot = channel(topic)
+            slot[0] += 1
+            ex_recs.append((r, cid, ens, frame_message(cid, slot[0], ens, data)))
+        if not n:
+            body = b"".join(x[3] for x in ex_recs)
+            sizes = np.array([len(x[3]) for x in ex_recs], dtype=np.int64)
+            offs = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if len(sizes) else sizes
+            return (body, np.array([x[1] for x in ex_recs], dtype=np.int64),
+                    np.array([x[2] for x in ex_recs], dtype=np.int64), offs)
         cols = list(zip(*rows))
         t = np.array(cols[0], dtype=_F8)
-        ns = list(cols[1])
-        per_part, c, s = [], 0, 2
+        ns = np.array(cols[1], dtype=np.int64)
+        flats, keeps, sizes, cids = [], [], [], []
+        c, s = 0, 2
+        F = self.F[:n]
         for present, enc, part in zip(pattern, self.encoders, self.parts):
             if not present:
-                per_part.append(None)
                 continue
             scalars = {}
             for name, kind in zip(enc.scalar_names, enc.kinds):
                 dtype = {"double": _F8, "bool": np.bool_, "int64": np.int64, "uint32": np.int64}[kind]
                 scalars[name] = np.array(cols[s], dtype=dtype)
                 s += 1
-            F = self.F[:n]
-            if isinstance(enc, _PosePart):
-                msgs = enc.encode(t, F, c, scalars, ns)
-            else:
-                msgs = enc.encode(t, F, c, scalars)
-            per_part.append((part, msgs))
+            cid, slot = channel(part[0])
+            seq = slot[0] + 1 + np.arange(n, dtype=np.int64)
+            slot[0] += n
+            flat, keep, size = enc.encode(t, F, c, scalars, cid, seq, ns)
+            flats.append(flat)
+            keeps.append(keep)
+            sizes.append(size)
+            cids.append(cid)
             c += enc.width
-        out = []
-        ex = 0
-        for i in range(n):
-            for pp in per_part:
-                if pp is not None:
-                    part, msgs = pp
-                    out.append((part[0], part[3], part[4], msgs[i], ns[i]))
-            while ex < len(extras) and extras[ex][0] <= i + 1:
-                _, topic, ens, data = extras[ex]
-                out.append((topic, None, None, data, ens))
-                ex += 1
-        for _, topic, ens, data in extras[ex:]:
-            out.append((topic, None, None, data, ens))
-        return out
+        flat = np.concatenate(flats, axis=1) if len(flats) > 1 else flats[0]
+        if all(k is None for k in keeps):
+            ticks = flat.tobytes()
+        else:
+            keep = np.concatenate([np.ones(f.shape, bool) if k is None else k for f, k in zip(flats, keeps)],
+                                  axis=1)
+            ticks = flat[keep].tobytes()
+        size = np.stack(sizes, axis=1)                       # (n, topics)
+        starts = np.cumsum(size.ravel()) - size.ravel()      # in ``ticks``
+        cid_all = np.broadcast_to(np.array(cids, dtype=np.int64), size.shape).ravel()
+        ns_all = np.repeat(ns, size.shape[1])
+        if not ex_recs:
+            return ticks, cid_all, ns_all, starts
+        row_end = np.cumsum(size.sum(axis=1))                # end of each tick in ``ticks``
+        pieces, ex_cid, ex_ns, ex_off = [], [], [], []
+        shift = np.zeros(n, dtype=np.int64)                  # extras' bytes before each tick
+        at_ticks, out_len = 0, 0
+        for r, cid, ens, rec in ex_recs:
+            cut = int(row_end[r - 1]) if r > 0 else 0
+            if cut > at_ticks:
+                pieces.append(ticks[at_ticks:cut])
+                out_len += cut - at_ticks
+                at_ticks = cut
+            ex_cid.append(cid)
+            ex_ns.append(ens)
+            ex_off.append(out_len)
+            pieces.append(rec)
+            out_len += len(rec)
+            if r < n:
+                shift[r:] += len(rec)
+        pieces.append(ticks[at_ticks:])
+        offs = starts + np.repeat(shift, size.shape[1])
+        return (b"".join(pieces), np.concatenate([cid_all, np.array(ex_cid, dtype=np.int64)]),
+                np.concatenate([ns_all, np.array(ex_ns, dtype=np.int64)]),
+                np.concatenate([offs, np.array(ex_off, dtype=np.int64)]))
 
 
 _M63, _M32 = 1 << 63, 1 << 32

@@ -54,6 +54,7 @@ from pncli.recorder import batch as _batch
 from pncli.recorder import fox_scene
 from pncli.recorder import metadata as md
 from pncli.recorder import wire
+from pncli.recorder.mcapfile import McapFile, frame_message
 from pncli.recorder.rotations import quat_from_x_to
 from pncli.recorder.scene import geometry_from_metadata
 from pncli.recorder.schemas import TYPES, topic_type
@@ -261,9 +262,6 @@ class Recorder:
                  compression: str = "zstd", arrow_m_per_N: float = 0.005,
                  legs_period_s: float = LEGS_PERIOD_S, legs_tolerance=LEGS_TOLERANCE,
                  time_origin_ns: int | None = None):
-        import foxglove
-        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-
         self.path = Path(path)
         self.centre_height_m = float(centre_height_m)
         self.arrow_m_per_N = float(arrow_m_per_N)
@@ -289,7 +287,7 @@ class Recorder:
         self._batch_ticks = [_batch.BATCH_TICKS]
         self._origin_ns = int(time.time_ns() if time_origin_ns is None else time_origin_ns)
         self._last[0] = self._origin_ns
-        comp = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
+        comp = {"zstd": "zstd", "lz4": "lz4", "none": ""}
         if compression not in comp:
             raise ValueError(f"compression must be zstd, lz4 or none, got {compression!r}")
         meta = dict(metadata or {})
@@ -313,20 +311,17 @@ class Recorder:
         self._legs_last = [None]  # the pose of the last /legs message
         self._legs_tolerance = (float(legs_tolerance[0]), float(legs_tolerance[1]))
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._foxglove = foxglove
+        self._foxglove = None      # the foxglove module, once serving live
+        self._context = None
+        self._fg_logs: dict = {}   # topic -> the live channel's log function, while serving
+        self._fg_channels: list = []
         self._file = _RecordFile(self.path)
         _WATCH.recorders.add(self)
         try:
-            self._context = foxglove.Context()
-            options = MCAPWriteOptions(
-                compression=comp[compression], chunk_size=int(chunk_size), profile="",
-                compression_level=ZSTD_LEVEL if compression == "zstd" else 0,
-                compression_threads=0, disable_seeking=True)
-            self._writer = foxglove.open_mcap(self._file.raw, context=self._context,
-                                              writer_options=options)
+            self._writer = McapFile(self._file.raw, chunk_size, comp[compression], ZSTD_LEVEL,
+                                    library=f"pncli/{__version__} (numpy-batched MCAP writer)")
             for name, record in records.items():
-                # the MCAP writer skips an empty record: keep it (it decodes to {})
-                self._writer.write_metadata(name, record or {md.JSON_KEYS: "[]"})
+                self._writer.metadata(name, record or {md.JSON_KEYS: "[]"})
             now = time.time_ns()
             for name, data in (attachments or {}).items():
                 if isinstance(data, str):
@@ -334,7 +329,7 @@ class Recorder:
                 media = _MEDIA_TYPES.get(Path(name).suffix.lower(), "application/octet-stream")
                 self._writer.attach(log_time=0, create_time=now, name=str(name), media_type=media,
                                     data=bytes(data))
-            self._writer.flush()  # the metadata and attachments reach the OS before any data
+            self._note_failure()
             if geom is not None:
                 self._put("/scene", self._origin_ns, fox_scene.static_scene(geom, self._origin_ns))
         except BaseException:
@@ -350,17 +345,44 @@ class Recorder:
         return slot
 
     def _open(self, topic: str):
-        """Create the channel of ``topic`` (its first message); its log function."""
+        """Register the channel of ``topic`` (its first message); its log function
+        ``log(data, ns)`` (one message, framed at once; the count is the caller's)."""
         if self.finished:
             raise RuntimeError(f"record {self.path} is already finished")
         tt = topic_type(topic)
-        fg = self._foxglove
+        slot = self._slot(topic)
         with _signals_deferred():
-            ch = self._channels[topic] = fg.Channel(
-                topic, message_encoding="protobuf", context=self._context,
-                schema=fg.Schema(name=tt.schema_name, encoding="protobuf", data=tt.schema_data))
-            log = self._slot(topic)[1] = ch.base.log
+            cid = self._channels[topic] = self._writer.add_channel(topic, tt.schema_name, tt.schema_data)
+            if self._context is not None:
+                self._live_channel(topic)
+            log = slot[1] = partial(self._log_one, topic, cid, slot)
         return log
+
+    def _log_one(self, topic: str, cid: int, slot: list, data: bytes, ns: int) -> None:
+        self._writer.add_one(cid, ns, frame_message(cid, slot[0], ns, data))
+        live = self._fg_logs.get(topic)
+        if live is not None:
+            live(data, ns)
+        self._note_failure()
+
+    def _channel(self, topic: str):
+        """``(channel id, slot)`` of ``topic``, the channel registered at its first message."""
+        slot = self._slot(topic)
+        if slot[1] is None:
+            self._open(topic)
+        return self._channels[topic], slot
+
+    def _live_channel(self, topic: str) -> None:
+        tt = topic_type(topic)
+        fg = self._foxglove
+        ch = fg.Channel(topic, message_encoding="protobuf", context=self._context,
+                        schema=fg.Schema(name=tt.schema_name, encoding="protobuf", data=tt.schema_data))
+        self._fg_logs[topic] = ch.base.log
+        self._fg_channels.append(ch)
+
+    def _note_failure(self) -> None:
+        if self._writer.failure is not None and self.write_failure is None and not self.finished:
+            self.write_failure = self._writer.failure
 
     def _tick_codec(self, topic: str):
         """The codec :meth:`tick_writer` composes for ``topic``."""
@@ -450,17 +472,24 @@ class Recorder:
         if b is None or not (b.rows or b.extras):
             return
         with _signals_deferred():
-            items = b.take()
-            last = self._last
-            for topic, slot, open_channel, data, ns in items:
-                if slot is None:
-                    slot = self._slot(topic)
-                    open_channel = partial(self._open, topic)
-                log = slot[1] or open_channel()
-                if ns > last[0]:
-                    last[0] = ns
-                slot[0] += 1
-                log(data, ns)
+            body, cids, times, offsets = b.take(self._channel)
+            if len(times):
+                hi = int(times.max())
+                if hi > self._last[0]:
+                    self._last[0] = hi
+                self._writer.add(body, cids, times, offsets)
+                if self._fg_logs:
+                    self._serve_batch(body, cids, times, offsets)
+            self._note_failure()
+
+    def _serve_batch(self, body: bytes, cids, times, offsets) -> None:
+        """Offer the messages of a batch to the live Foxglove clients."""
+        topics = {cid: t for t, cid in self._channels.items()}
+        for cid, ns, off in zip(cids.tolist(), times.tolist(), offsets.tolist()):
+            length = int.from_bytes(body[off + 1:off + 9], "little")
+            live = self._fg_logs.get(topics.get(cid))
+            if live is not None:
+                live(body[off + 31:off + 9 + length], ns)
 
     def _with_legs(self, write, i: int):
         """``write`` followed, every :attr:`_legs_period_ns`, by ``/legs`` from the pose
@@ -646,8 +675,13 @@ class Recorder:
                     ns = max(rec._last[0], rec._origin_ns)
                     rec._put("/scene", ns, fox_scene.static_scene(rec._legs.geom, ns))
 
+        import foxglove
         self._drain()
         self._batch_ticks[0] = 4   # live: a batch every 40 ms of device time
+        self._foxglove = foxglove
+        self._context = foxglove.Context()
+        for topic in self._channels:
+            self._live_channel(topic)
         self._server = self._foxglove.start_server(name="pncli", host=host, port=int(port),
                                                    context=self._context, server_listener=_Listener())
         return self._server
@@ -700,10 +734,10 @@ class Recorder:
                 record.setdefault("message_counts", {t: s[0] for t, s in self._slots.items() if s[0]})
                 encoded = md.encode(record)
                 self._writer.flush()  # the last chunk goes before the summary record
-                self._writer.write_metadata("summary", encoded)
-                self._writer.close()
-                done = True
-                for channel in self._channels.values():
+                self._writer.metadata("summary", encoded)
+                self._writer.finish()
+                done = self._writer.failure is None
+                for channel in self._fg_channels:
                     channel.close()
         finally:
             if self._server is not None:
@@ -712,11 +746,8 @@ class Recorder:
             if done:
                 self._file.finalised()
             else:
-                self._file.close()
-                try:  # into /dev/null now: the writer is spent, and says nothing at exit
-                    self._writer.close()
-                except Exception:  # noqa: BLE001 - a failed writer refuses to close
-                    pass
+                self._file.close()   # into /dev/null from now on: the record stays as it is
+                self._writer.failure = self._writer.failure or "finished after a failure"
 
     def close(self) -> None:
         """Finish with :attr:`summary` and status ``completed`` if not finished yet."""
