@@ -1,27 +1,28 @@
-"""Batched recording of the per-tick messages: one copy per tick, numpy encoding per batch.
+"""Batched recording of the per-tick messages: one copy per tick, one compiled call per batch.
 
 The tick writer of :mod:`pncli.recorder.wire` encodes every message of a tick in Python
-(a type check and a ``tobytes`` per array, a ``struct`` call per message, 7 messages):
-some 15 us a tick.  :class:`TickBatch` instead copies a tick's arrays into one row of a
-preallocated float64 buffer (one ``numpy.concatenate``) and its scalars into a list,
-and every :data:`BATCH_TICKS` ticks (or at ``flush``/``finish``) encodes all the messages
-of the batch with a few numpy operations per field: each topic's messages as the rows
-of one structured array laid out as the protobuf bytes (keys and packed-field prefixes
-constant, doubles in place, varints as byte columns whose unused bytes are dropped
-with one mask), so the bytes are exactly those of :mod:`pncli.recorder.wire` (the
-same field order, minimal varints).  The messages are then handed to the MCAP writer
-in tick order, the messages logged between ticks (``/estimate``, ``/legs``, events)
-after the tick they followed.
+(a type check and a ``tobytes`` per array, a ``struct`` call per message) and hands each
+to the MCAP writer (7 calls a tick).  :class:`TickBatch` instead copies a tick's arrays
+into one row of a preallocated float64 buffer (one ``numpy.concatenate``) and its
+scalars into a list, and every :data:`BATCH_TICKS` ticks (or at ``flush``/``finish``)
+encodes the whole batch with one call of a small numba kernel (:func:`_encode`), which
+runs each topic's *program* (constant bytes, doubles, varints, the ``/tf`` quaternion,
+the MCAP message record's header) over every row: the MCAP message records of the
+batch, in tick order, ready to be added to a chunk (:mod:`pncli.recorder.mcapfile`).
+The protobuf bytes are exactly those of :mod:`pncli.recorder.wire` (the same field
+order, minimal varints; ``tests/test_recorder.py`` compares them).  The messages logged
+between ticks (``/estimate``, ``/legs``, events) follow the tick they came after.
 
 A tick whose values are not of the usual kinds (an array that is not a 1-D float64
-numpy array of its declared length, a scalar that is not a plain number, a topic
-present in one tick and absent in the next) ends the batch and is written by the
-per-message encoder, which checks and converts it and names the topic of a bad value,
-so that what is recorded does not depend on the path.
+numpy array of its declared length, a scalar that is not a plain number, an integer
+beyond 2**53, a topic present in one tick and absent in the next) ends the batch and is
+written by the per-message encoder, which checks and converts it and names the topic
+of a bad value, so that what is recorded does not depend on the path.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 __all__ = ["BATCH_TICKS", "TickBatch", "batch_parts", "batch_writer"]
@@ -35,212 +36,204 @@ _FLOATS = frozenset((float, np.float64))
 _INTS = frozenset((int, np.int64, np.int32, np.uint32, np.int16, np.uint8, np.uint16))
 _BOOLS = frozenset((bool, np.bool_))
 
-
-def _varint_lengths(v: np.ndarray, omit_zero: bool = False) -> np.ndarray:
-    """Bytes of the minimal varint of each uint64 of ``v`` (0 for a zero when ``omit_zero``)."""
-    n = np.ones(len(v), dtype=np.int64)
-    for j in range(1, 10):
-        n += v >= np.uint64(1) << np.uint64(7 * j)
-    if omit_zero:
-        n[v == 0] = 0
-    return n
+# program operations: (op, a, b)
+_CONST, _FCOL, _FCOL_PLUS, _SF64, _SBOOL, _SVARINT, _NS, _SEQ, _RECLEN, _STAMP, _STAMP_LEN, _STAMP_END, _QUAT = range(13)
 
 
-def _varint_bytes(v: np.ndarray, lengths: np.ndarray, width: int) -> np.ndarray:
-    """``(len(v), width)`` uint8: the varints of ``v`` (bytes past each length are padding)."""
-    out = np.empty((len(v), width), dtype=np.uint8)
-    for j in range(width):
-        b = ((v >> np.uint64(7 * j)) & np.uint64(0x7F)).astype(np.uint8)
-        out[:, j] = np.where(j < lengths - 1, b | 0x80, b)
-    return out
+class _Program:
+    """A message's encoding as operations of :func:`_encode` (constants in a shared pool)."""
+
+    def __init__(self, pool: bytearray, plus: list):
+        self.ops: list = []
+        self.pool, self.plus = pool, plus
+
+    def const(self, data: bytes) -> None:
+        if data:
+            self.ops.append((_CONST, len(self.pool), len(data)))
+            self.pool += data
+
+    def op(self, code: int, a: int = 0, b: int = 0) -> None:
+        self.ops.append((code, a, b))
+
+    def header(self, topic_index: int) -> None:
+        """The MCAP message record's header (opcode, length, channel, sequence, log and publish time)."""
+        self.const(b"\x05")
+        self.op(_RECLEN)
+        self.op(_CONST, -1, topic_index)   # the channel id (2 bytes), filled per batch
+        self.op(_SEQ, topic_index)
+        self.op(_NS)
+        self.op(_NS)
 
 
-class _Layout:
-    """A message's bytes as the row of a structured array; variable parts dropped by a mask."""
-
-    def __init__(self):
-        self.names, self.formats, self.offsets = [], [], []
-        self.size = 0
-        self.fills = []       # (name, constant value)
-        self.masks = []       # (offset, width, lengths array)
-
-    def add(self, fmt, const=None) -> str:
-        name = f"f{len(self.names)}"
-        dt = np.dtype(fmt)
-        self.names.append(name)
-        self.formats.append(dt)
-        self.offsets.append(self.size)
-        self.size += dt.itemsize
-        if const is not None:
-            self.fills.append((name, const))
-        return name
-
-    def build(self, n: int) -> np.ndarray:
-        dt = np.dtype({"names": self.names, "formats": self.formats, "offsets": self.offsets,
-                       "itemsize": self.size})
-        rec = np.empty(n, dtype=dt)
-        for name, value in self.fills:
-            rec[name] = value
-        return rec
-
-    def varint(self, v: np.ndarray, key: int | None, omit_zero: bool = False):
-        """Append a varint field (``key`` None: a bare varint) of the uint64 values ``v``;
-        returns (name, byte columns) to assign."""
-        lengths = _varint_lengths(v, omit_zero)
-        width = max(1, int(lengths.max()) if len(lengths) else 1)
-        if key is not None:
-            kname = self.add("u1", key)
-            present = (lengths > 0).astype(np.int64)
-            self.masks.append((self.offsets[-1], 1, present))
-        name = self.add((np.uint8, (width,)))
-        self.masks.append((self.offsets[-1], width, lengths))
-        return name, _varint_bytes(v, lengths, width), lengths + (0 if key is None else (lengths > 0))
-
-    def frame(self, rec: np.ndarray):
-        """The rows' bytes ``(n, size)`` uint8, which of them to keep (None: all: the varints'
-        padding is dropped) and each row's size once dropped."""
-        flat = rec.view(np.uint8).reshape(len(rec), self.size)
-        if not self.masks:
-            return flat, None, np.full(len(rec), self.size, dtype=np.int64)
-        keep = np.ones((len(rec), self.size), dtype=bool)
-        for off, width, lengths in self.masks:
-            for j in range(width):
-                keep[:, off + j] = j < lengths
-        return flat, keep, keep.sum(axis=1)
+def _flat_program(prog: _Program, codec, names, fcol: int, scol: dict, topic_index: int) -> None:
+    from pncli.recorder.wire import _prefix
+    prog.header(topic_index)
+    for key, name, double in codec._fixed:
+        prog.const(bytes((key,)))
+        if name == "t_s":
+            prog.op(_SF64, 0)
+        elif name in scol:
+            prog.op(_SF64 if double else _SBOOL, scol[name])
+        else:
+            prog.const(bytes(8) if double else b"\x00")
+    for key, name, _fn, _end in codec._varints:
+        prog.const(bytes((key,)))
+        if name in scol:
+            prog.op(_SVARINT, scol[name])
+        else:
+            prog.const(b"\x00")
+    given = set(names)
+    c = fcol
+    order = [n for n in names]
+    cols = {}
+    for n in order:
+        for _, an, length in codec._arrays:
+            if an == n:
+                cols[n] = c
+                c += length
+    for key, name, length in codec._arrays:
+        if name not in given:
+            continue   # not given: its default, an empty packed field (nothing written)
+        prog.const(_prefix(key, length))
+        for j in range(length):
+            prog.op(_FCOL, cols[name] + j)
 
 
-def _framed(cid: int, seq: np.ndarray, ns: np.ndarray):
-    """A layout starting with the MCAP message record's header; the name of its length field."""
-    lay = _Layout()
-    lay.add("u1", 0x05)
-    length = lay.add("<u8")
-    lay.add("<u2", cid)
-    lay.add("<u4")
-    lay.add("<u8")
-    lay.add("<u8")
-    return lay, length
+def _pose_program(prog: _Program, codec, fcol: int, topic_index: int) -> None:
+    from pncli.recorder.wire import _string
+    prog.header(topic_index)
+    prog.const(b"\x0a")
+    prog.op(_STAMP_LEN)
+    prog.op(_STAMP, 0x08, 0)   # seconds, omitted when 0
+    prog.op(_STAMP, 0x10, 1)   # nanoseconds, omitted when 0
+    prog.op(_STAMP_END)
+    prog.const(_string(0x12, codec.parent) + _string(0x1A, codec.child))
+    prog.const(bytes((0x22, 27)))
+    prog.const(b"\x09")
+    prog.op(_FCOL, fcol)
+    prog.const(b"\x11")
+    prog.op(_FCOL, fcol + 1)
+    prog.const(b"\x19")
+    prog.plus.append(codec.centre_height_m)
+    prog.op(_FCOL_PLUS, fcol + 2, len(prog.plus) - 1)
+    prog.const(bytes((0x2A, 36)))
+    for j, key in enumerate((0x09, 0x11, 0x19, 0x21)):
+        prog.const(bytes((key,)))
+        prog.op(_QUAT, fcol + 3, j)
 
 
-def _finish(lay: _Layout, length: str, rec: np.ndarray, seq: np.ndarray, ns: np.ndarray):
-    rec[lay.names[3]] = (seq & 0xFFFFFFFF).astype(np.uint32)
-    rec[lay.names[4]] = ns
-    rec[lay.names[5]] = ns
-    flat, keep, sizes = lay.frame(rec)
-    rec[length] = sizes - 9
-    return flat, keep, sizes
+@numba.njit(cache=True, nogil=True)
+def _put_uint(out, pos, v, nbytes):
+    for j in range(nbytes):
+        out[pos + j] = (v >> np.uint64(8 * j)) & np.uint64(0xFF)
+    return pos + nbytes
 
 
-def _u64(values) -> np.ndarray:
-    """Integers as the uint64 a varint encodes (two's complement for negatives)."""
-    return np.asarray(values, dtype=np.int64).view(np.uint64)
+@numba.njit(cache=True, nogil=True)
+def _put_varint(out, pos, v):
+    while v >= np.uint64(0x80):
+        out[pos] = (v & np.uint64(0x7F)) | np.uint64(0x80)
+        v = v >> np.uint64(7)
+        pos += 1
+    out[pos] = v
+    return pos + 1
 
 
-class _FlatPart:
-    """One pncli topic of a batch: where its values are in the buffers, how to encode them."""
+@numba.njit(cache=True, nogil=True)
+def _encode(F, S, origin, ops, starts, pool, plus, present, seq0, cids, out, offsets, sizes):
+    """Run each present topic's program over every row of the batch into ``out``.
 
-    def __init__(self, topic, codec, names):
-        self.topic, self.names = topic, tuple(names)
-        self.fixed, self.varints, self.arrays = codec._fixed, codec._varints, codec._arrays
-        lengths = {n: length for _, n, length in self.arrays}
-        self.array_names = [n for n in self.names if n in lengths]
-        self.array_lengths = [lengths[n] for n in self.array_names]
-        self.scalar_names = [n for n in self.names if n not in lengths]
-        kinds = {n: ("double" if double else "bool") for _, n, double in self.fixed}
-        kinds.update({n: ("int64" if fn == "_int64" else "uint32") for _, n, fn, _ in self.varints})
-        self.kinds = [kinds[n] for n in self.scalar_names]
-        self.width = sum(self.array_lengths)
+    ``F`` (n, w) the arrays, ``S`` (n, s) the time then the scalars, ``ops`` the programs
+    (rows ``starts[t]:starts[t + 1]`` for topic t), ``out`` the output bytes; fills
+    ``offsets`` and ``sizes`` (n, topics) of each record; returns the bytes written.
+    """
+    n = F.shape[0]
+    T = present.shape[0]
+    pos = 0
+    f64 = np.empty(1, np.float64)
+    f64b = f64.view(np.uint8)
+    for i in range(n):
+        t = S[i, 0]
+        ns = np.int64(origin) + np.int64(np.rint(t * 1e9))
+        for k in range(T):
+            if not present[k]:
+                continue
+            start = pos
+            reclen_at = -1
+            stamp_at = -1
+            for q in range(starts[k], starts[k + 1]):
+                op = ops[q, 0]
+                a = ops[q, 1]
+                b = ops[q, 2]
+                if op == 0:      # constant bytes (a = -1: the channel id)
+                    if a < 0:
+                        c = cids[b]
+                        out[pos] = c & 0xFF
+                        out[pos + 1] = (c >> 8) & 0xFF
+                        pos += 2
+                    else:
+                        for j in range(b):
+                            out[pos + j] = pool[a + j]
+                        pos += b
+                elif op == 1 or op == 2 or op == 3 or op == 12:
+                    if op == 1:
+                        x = F[i, a]
+                    elif op == 2:
+                        x = F[i, a] + plus[b]
+                    elif op == 3:
+                        x = S[i, a]
+                    else:        # the quaternion of Rz(yaw) Ry(pitch) Rx(roll), component b
+                        hr = F[i, a] * 0.5
+                        hp = F[i, a + 1] * 0.5
+                        hy = F[i, a + 2] * 0.5
+                        cr = np.cos(hr)
+                        sr = np.sin(hr)
+                        cp = np.cos(hp)
+                        sp = np.sin(hp)
+                        cy = np.cos(hy)
+                        sy = np.sin(hy)
+                        if not (np.isfinite(F[i, a]) and np.isfinite(F[i, a + 1]) and np.isfinite(F[i, a + 2])):
+                            x = np.nan
+                        elif b == 0:
+                            x = sr * cp * cy - cr * sp * sy
+                        elif b == 1:
+                            x = cr * sp * cy + sr * cp * sy
+                        elif b == 2:
+                            x = cr * cp * sy - sr * sp * cy
+                        else:
+                            x = cr * cp * cy + sr * sp * sy
+                    f64[0] = x
+                    for j in range(8):
+                        out[pos + j] = f64b[j]
+                    pos += 8
+                elif op == 4:    # bool
+                    out[pos] = 1 if S[i, a] != 0.0 else 0
+                    pos += 1
+                elif op == 5:    # varint of an integer (two's complement)
+                    pos = _put_varint(out, pos, np.uint64(np.int64(S[i, a])))
+                elif op == 6:    # log time, u64
+                    pos = _put_uint(out, pos, np.uint64(ns), 8)
+                elif op == 7:    # sequence, u32
+                    pos = _put_uint(out, pos, np.uint64((seq0[a] + i + 1) & 0xFFFFFFFF), 4)
+                elif op == 8:    # the record's length, u64, filled at the end
+                    reclen_at = pos
+                    pos += 8
+                elif op == 9:    # a time stamp field (a = key; b = 0 seconds, 1 nanoseconds), omitted when 0
+                    v = ns // 1000000000 if b == 0 else ns % 1000000000
+                    if v != 0:
+                        out[pos] = a
+                        pos = _put_varint(out, pos + 1, np.uint64(v))
+                elif op == 10:   # the time stamp's length, one byte, filled at op 11
+                    stamp_at = pos
+                    pos += 1
+                elif op == 11:
+                    out[stamp_at] = pos - stamp_at - 1
+            if reclen_at >= 0:
+                _put_uint(out, reclen_at, np.uint64(pos - start - 9), 8)
+            offsets[i, k] = start
+            sizes[i, k] = pos - start
+    return pos
 
-    def encode(self, t: np.ndarray, F: np.ndarray, col: int, scalars: dict, cid: int, seq, ns):
-        """The batch's messages of this topic as MCAP message records (see :meth:`_Layout.frame`):
-        ``F[:, col:col + width]`` its arrays, ``scalars`` name -> column of its scalars,
-        ``t`` the times, ``cid`` its channel, ``seq`` and ``ns`` the records' sequence
-        numbers and log times."""
-        n = len(t)
-        lay, len_field = _framed(cid, seq, ns)
-        assign = []
-        for key, name, double in self.fixed:
-            lay.add("u1", key)
-            if name == "t_s":
-                assign.append((lay.add(_F8), t))
-            elif double:
-                v = scalars.get(name)
-                assign.append((lay.add(_F8), 0.0 if v is None else v))
-            else:
-                v = scalars.get(name)
-                assign.append((lay.add("u1"), 0 if v is None else v.astype(np.uint8)))
-        for key, name, _fn, _end in self.varints:
-            v = scalars.get(name)
-            v = np.zeros(n, dtype=np.uint64) if v is None else _u64(v)
-            lay.add("u1", key)
-            vname, vbytes, _ = lay.varint(v, None)
-            assign.append((vname, vbytes))
-        from pncli.recorder.wire import _prefix
-        c = col
-        given = dict(zip(self.array_names, self.array_lengths))
-        for key, name, length in self.arrays:
-            if name not in given:
-                continue   # not given: its default, an empty packed field (nothing written)
-            prefix = _prefix(key, length)
-            lay.add((np.uint8, (len(prefix),)), np.frombuffer(prefix, np.uint8))
-            assign.append((lay.add((_F8, (length,))), F[:, c:c + length]))
-            c += length
-        rec = lay.build(n)
-        for name, value in assign:
-            rec[name] = value
-        return _finish(lay, len_field, rec, seq, ns)
-
-
-class _PosePart:
-    """``/tf`` (``foxglove.FrameTransform``) of a batch, as :class:`pncli.recorder.wire.PoseCodec`."""
-
-    array_names = ("h",)
-    array_lengths = (6,)
-    scalar_names = ()
-    kinds = ()
-    width = 6
-
-    def __init__(self, topic, codec):
-        from pncli.recorder.wire import _string
-        self.topic = topic
-        self.centre = codec.centre_height_m
-        self.frames = _string(0x12, codec.parent) + _string(0x1A, codec.child)
-
-    def encode(self, t, F, col, scalars, cid, seq, ns):
-        """As :meth:`_FlatPart.encode`."""
-        h = F[:, col:col + 6]
-        n = len(h)
-        hr, hp, hy = h[:, 3] * 0.5, h[:, 4] * 0.5, h[:, 5] * 0.5
-        with np.errstate(invalid="ignore"):
-            cr, sr, cp, sp, cy, sy = np.cos(hr), np.sin(hr), np.cos(hp), np.sin(hp), np.cos(hy), np.sin(hy)
-            q = np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                          cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=1)
-        bad = ~np.isfinite(h[:, 3:6]).all(axis=1)   # infinite angles: a NaN rotation, as the scalar path
-        q[bad] = np.nan
-        sec, nanos = ns // 1_000_000_000, ns % 1_000_000_000
-        lay, len_field = _framed(cid, seq, ns)
-        lay.add("u1", 0x0A)
-        len_name = lay.add("u1")
-        sname, sbytes, slen = lay.varint(sec.view(np.uint64), 0x08, omit_zero=True)
-        nname, nbytes, nlen = lay.varint(nanos.view(np.uint64), 0x10, omit_zero=True)
-        lay.add((np.uint8, (len(self.frames),)), np.frombuffer(self.frames, np.uint8))
-        lay.add((np.uint8, (2,)), np.array([0x22, 27], np.uint8))
-        cols = []
-        for key in (0x09, 0x11, 0x19):
-            lay.add("u1", key)
-            cols.append(lay.add(_F8))
-        lay.add((np.uint8, (2,)), np.array([0x2A, 36], np.uint8))
-        qcols = []
-        for key in (0x09, 0x11, 0x19, 0x21):
-            lay.add("u1", key)
-            qcols.append(lay.add(_F8))
-        rec = lay.build(n)
-        rec[len_name] = (slen + nlen).astype(np.uint8)
-        rec[sname] = sbytes
-        rec[nname] = nbytes
-        rec[cols[0]], rec[cols[1]], rec[cols[2]] = h[:, 0], h[:, 1], h[:, 2] + self.centre
-        for j, name in enumerate(qcols):
-            rec[name] = q[:, j]
-        return _finish(lay, len_field, rec, seq, ns)
 
 
 def batch_parts(parts):
@@ -252,14 +245,32 @@ def batch_parts(parts):
         if isinstance(codec, PoseCodec):
             if tuple(names) != ("h",):
                 return None
-            out.append(_PosePart(topic, codec))
+            out.append(_Part(topic, codec, names, pose=True))
         elif isinstance(codec, FlatCodec):
             if codec._strings or any(length is None for _, _, length in codec._arrays):
                 return None
-            out.append(_FlatPart(topic, codec, names))
+            out.append(_Part(topic, codec, names))
         else:
             return None
     return out
+
+
+class _Part:
+    """One topic of a tick writer: which of its values are arrays, which scalars."""
+
+    def __init__(self, topic, codec, names, pose=False):
+        self.topic, self.codec, self.names, self.pose = topic, codec, tuple(names), pose
+        if pose:
+            self.array_names, self.array_lengths, self.scalar_names, self.kinds = ["h"], [6], [], []
+        else:
+            lengths = {n: length for _, n, length in codec._arrays}
+            self.array_names = [n for n in self.names if n in lengths]
+            self.array_lengths = [lengths[n] for n in self.array_names]
+            self.scalar_names = [n for n in self.names if n not in lengths]
+            kinds = {n: ("double" if double else "bool") for _, n, double in codec._fixed}
+            kinds.update({n: ("int64" if fn == "_int64" else "uint32") for _, n, fn, _ in codec._varints})
+            self.kinds = [kinds[n] for n in self.scalar_names]
+        self.width = sum(self.array_lengths)
 
 
 class TickBatch:
@@ -275,16 +286,47 @@ class TickBatch:
         Ticks per batch.
     """
 
-    def __init__(self, parts, encoders, capacity: int = BATCH_TICKS):
+    def __init__(self, parts, encoders, capacity: int = BATCH_TICKS, origin_ns: int = 0):
         self.parts, self.encoders = parts, encoders
         self.capacity = int(capacity)
+        self.origin_ns = int(origin_ns)
         self.F = np.empty((self.capacity, sum(e.width for e in encoders)), dtype=_F8)
-        self.rows: list = []           # per tick: (t_s, ns, scalars...)
+        self.rows: list = []           # per tick: [t_s, scalars...]
         self.pattern = None            # which topics the batch's ticks hold
         self.extras: list = []         # (after tick index, topic, ns, data)
+        self._programs: dict = {}      # pattern -> (ops, starts, pool, plus, max record bytes)
 
     def __len__(self) -> int:
         return len(self.rows)
+
+    def _program(self, pattern):
+        got = self._programs.get(pattern)
+        if got is not None:
+            return got
+        pool, plus, ops, starts = bytearray(), [], [], [0]
+        fcol, scol = 0, 1
+        longest = 0
+        for k, (present, enc) in enumerate(zip(pattern, self.encoders)):
+            prog = _Program(pool, plus)
+            if present:
+                if enc.pose:
+                    _pose_program(prog, enc.codec, fcol, k)
+                else:
+                    cols = {}
+                    for name in enc.scalar_names:
+                        cols[name] = scol
+                        scol += 1
+                    _flat_program(prog, enc.codec, enc.names, fcol, cols, k)
+                fcol += enc.width
+            ops += prog.ops
+            starts.append(len(ops))
+            longest += sum(b if op == _CONST and a >= 0 else 2 if op == _CONST else 8 if op in (
+                _FCOL, _FCOL_PLUS, _SF64, _QUAT, _NS, _RECLEN) else 4 if op == _SEQ else 11 for op, a, b in prog.ops)
+        got = (np.array(ops or [(0, 0, 0)], dtype=np.int64).reshape(-1, 3), np.array(starts, dtype=np.int64),
+               np.frombuffer(bytes(pool) or b"\x00", dtype=np.uint8), np.array(plus or [0.0], dtype=np.float64),
+               longest)
+        self._programs[pattern] = got
+        return got
 
     def take(self, channel):
         """The batch's messages, framed, in order: ``(body, channel ids, log times, offsets)``.
@@ -304,48 +346,37 @@ class TickBatch:
         if not n:
             body = b"".join(x[3] for x in ex_recs)
             sizes = np.array([len(x[3]) for x in ex_recs], dtype=np.int64)
-            offs = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if len(sizes) else sizes
+            offs = (np.cumsum(sizes) - sizes) if len(sizes) else sizes
             return (body, np.array([x[1] for x in ex_recs], dtype=np.int64),
                     np.array([x[2] for x in ex_recs], dtype=np.int64), offs)
-        cols = list(zip(*rows))
-        t = np.array(cols[0], dtype=_F8)
-        ns = np.array(cols[1], dtype=np.int64)
-        flats, keeps, sizes, cids = [], [], [], []
-        c, s = 0, 2
-        F = self.F[:n]
-        for present, enc, part in zip(pattern, self.encoders, self.parts):
-            if not present:
-                continue
-            scalars = {}
-            for name, kind in zip(enc.scalar_names, enc.kinds):
-                dtype = {"double": _F8, "bool": np.bool_, "int64": np.int64, "uint32": np.int64}[kind]
-                scalars[name] = np.array(cols[s], dtype=dtype)
-                s += 1
-            cid, slot = channel(part[0])
-            seq = slot[0] + 1 + np.arange(n, dtype=np.int64)
-            slot[0] += n
-            flat, keep, size = enc.encode(t, F, c, scalars, cid, seq, ns)
-            flats.append(flat)
-            keeps.append(keep)
-            sizes.append(size)
-            cids.append(cid)
-            c += enc.width
-        flat = np.concatenate(flats, axis=1) if len(flats) > 1 else flats[0]
-        if all(k is None for k in keeps):
-            ticks = flat.tobytes()
-        else:
-            keep = np.concatenate([np.ones(f.shape, bool) if k is None else k for f, k in zip(flats, keeps)],
-                                  axis=1)
-            ticks = flat[keep].tobytes()
-        size = np.stack(sizes, axis=1)                       # (n, topics)
-        starts = np.cumsum(size.ravel()) - size.ravel()      # in ``ticks``
-        cid_all = np.broadcast_to(np.array(cids, dtype=np.int64), size.shape).ravel()
-        ns_all = np.repeat(ns, size.shape[1])
+        ops, starts, pool, plus, longest = self._program(pattern)
+        S = np.array(rows, dtype=np.float64)
+        T = len(self.encoders)
+        present = np.array(pattern, dtype=np.bool_)
+        seq0 = np.zeros(T, dtype=np.int64)
+        cids = np.zeros(T, dtype=np.int64)
+        for k, part in enumerate(self.parts):
+            if pattern[k]:
+                cid, slot = channel(part[0])
+                cids[k], seq0[k] = cid, slot[0]
+                slot[0] += n
+        out = np.empty(n * longest + 16, dtype=np.uint8)
+        offsets = np.zeros((n, T), dtype=np.int64)
+        sizes = np.zeros((n, T), dtype=np.int64)
+        end = _encode(self.F[:n], S, self.origin_ns, ops, starts, pool, plus, present, seq0, cids, out,
+                      offsets, sizes)
+        ticks = out[:end].tobytes()
+        keep = present.nonzero()[0]
+        starts_ = offsets[:, keep].ravel()
+        size = sizes[:, keep]
+        cid_all = np.broadcast_to(cids[keep], size.shape).ravel()
+        ns = self.origin_ns + np.rint(S[:, 0] * 1e9).astype(np.int64)
+        ns_all = np.repeat(ns, len(keep))
         if not ex_recs:
-            return ticks, cid_all, ns_all, starts
-        row_end = np.cumsum(size.sum(axis=1))                # end of each tick in ``ticks``
+            return ticks, cid_all, ns_all, starts_
+        row_end = np.cumsum(size.sum(axis=1))
         pieces, ex_cid, ex_ns, ex_off = [], [], [], []
-        shift = np.zeros(n, dtype=np.int64)                  # extras' bytes before each tick
+        shift = np.zeros(n, dtype=np.int64)
         at_ticks, out_len = 0, 0
         for r, cid, ens, rec in ex_recs:
             cut = int(row_end[r - 1]) if r > 0 else 0
@@ -361,13 +392,13 @@ class TickBatch:
             if r < n:
                 shift[r:] += len(rec)
         pieces.append(ticks[at_ticks:])
-        offs = starts + np.repeat(shift, size.shape[1])
+        offs = starts_ + np.repeat(shift, len(keep))
         return (b"".join(pieces), np.concatenate([cid_all, np.array(ex_cid, dtype=np.int64)]),
                 np.concatenate([ns_all, np.array(ex_ns, dtype=np.int64)]),
                 np.concatenate([offs, np.array(ex_off, dtype=np.int64)]))
 
 
-_M63, _M32 = 1 << 63, 1 << 32
+_M53, _M32 = 1 << 53, 1 << 32
 
 
 def batch_writer(parts, encoders, batch: TickBatch, origin_ns: int, switch, drain, slow, cap: list,
@@ -376,12 +407,68 @@ def batch_writer(parts, encoders, batch: TickBatch, origin_ns: int, switch, drai
     that buffers a tick in ``batch`` and calls ``drain()`` when it holds ``cap[0]`` ticks.
 
     ``switch()`` is called when ``active[0]`` is not ``batch`` (it writes the ticks of the
-    batch that was active first, and makes ``batch`` the active one); a tick
-    that is not of the usual kinds goes to ``slow(t_s, *values)`` (which writes the batch
-    first, then the tick message by message, checking every value).
+    batch that was active first, and makes ``batch`` the active one); a tick that is not
+    of the usual kinds goes to ``slow(t_s, *values)`` (which writes the batch first, then
+    the tick message by message, checking every value).  The code for a tick is
+    generated once per pattern of the topics given (None or not): straight-line checks,
+    one ``numpy.concatenate`` into the batch's next row, one list for the scalars.
     """
+    from pncli.recorder.wire import T_MAX_S, _bad_time
     n = len(parts)
     ms = ", ".join(f"m{i}" for i in range(n))
+    fast: dict = {}
+    env = {"_T_MAX": T_MAX_S, "_bad_time": _bad_time, "_ACT": active, "_B": batch, "_switch": switch,
+           "_drain": drain, "_slow": slow, "_ndarray": np.ndarray, "_FLOATS": _FLOATS, "_BOOLS": _BOOLS,
+           "_INTS": _INTS, "_M53": _M53, "_M32": _M32, "_concat": np.concatenate, "_cap": cap, "_FAST": fast}
+
+    def make(pattern):
+        lines = [f"def fast(t_s, {ms}, _pat):", "    try:"]
+        arrays, scalars, checks, width = [], [], [], 0
+        for i, enc in enumerate(encoders):
+            if not pattern[i]:
+                continue
+            names = parts[i][2]
+            local = {nm: f"m{i}_{nm}" for nm in names}
+            lines.append(f"        {''.join(local[nm] + ', ' for nm in names)}= m{i}" if names
+                         else f"        () = m{i}")
+            for nm, length in zip(enc.array_names, enc.array_lengths):
+                x = local[nm]
+                checks.append(f"{x}.__class__ is _ndarray and {x}.shape == ({length},)")
+                arrays.append(x)
+            for nm, kind in zip(enc.scalar_names, enc.kinds):
+                x = local[nm]
+                checks.append({"double": f"{x}.__class__ in _FLOATS", "bool": f"{x}.__class__ in _BOOLS",
+                               "int64": f"{x}.__class__ in _INTS and -_M53 < {x} < _M53",
+                               "uint32": f"{x}.__class__ in _INTS and 0 <= {x} < _M32"}[kind])
+                scalars.append(x)
+            width += enc.width
+        lines += ["    except (TypeError, ValueError):",
+                  f"        return _slow(t_s, {ms})",
+                  f"    if not ({' and '.join(checks) or 'True'}):",
+                  f"        return _slow(t_s, {ms})",
+                  "    _rows = _B.rows",
+                  "    if _rows and _pat != _B.pattern:",
+                  "        _drain()",
+                  "        _rows = _B.rows",
+                  "    _k = len(_rows)"]
+        if arrays:
+            # casts as numpy.asarray(v, float) would (float32, integers); refuses what it cannot
+            lines += ["    try:",
+                      f"        _concat(({''.join(x + ', ' for x in arrays)}), out=_R[_k])",
+                      "    except (TypeError, ValueError):",
+                      f"        return _slow(t_s, {ms})"]
+        lines += ["    if not _k:",
+                  "        _B.pattern = _pat",
+                  f"    _rows.append([t_s, {', '.join(scalars)}])",
+                  "    if _k + 1 >= _cap[0]:",
+                  "        _drain()"]
+        local_env = dict(env, _R=[batch.F[k, :width] for k in range(batch.capacity)])
+        exec("\n".join(lines) + "\n", local_env)  # noqa: S102 - generated from the codecs
+        f = fast[pattern] = local_env["fast"]
+        f.source = "\n".join(lines) + "\n"
+        return f
+
+    env["_make"] = make
     lines = [f"def write(t_s, {ms}):",
              "    try:",
              "        _ok = 0.0 <= t_s < _T_MAX",
@@ -391,59 +478,13 @@ def batch_writer(parts, encoders, batch: TickBatch, origin_ns: int, switch, drai
              "        _bad_time(t_s)",
              "    if _ACT[0] is not _B:",
              "        _switch()",
-             "    _A = []",
-             "    _S = [t_s, _origin + round(t_s * 1e9)]",
-             "    _w = 0"]
-    for i, enc in enumerate(encoders):
-        names = parts[i][2]
-        local = {nm: f"m{i}_{nm}" for nm in names}
-        unpack = f"{''.join(local[nm] + ', ' for nm in names)}= m{i}" if names else f"() = m{i}"
-        checks = []
-        for nm, length in zip(enc.array_names, enc.array_lengths):
-            x = local[nm]
-            checks.append(f"{x}.__class__ is _ndarray and {x}.shape == ({length},) and "
-                          f"({x}.dtype is _F8 or {x}.dtype == _F8)")
-        for nm, kind in zip(enc.scalar_names, enc.kinds):
-            x = local[nm]
-            if kind == "double":
-                checks.append(f"{x}.__class__ in _FLOATS")
-            elif kind == "bool":
-                checks.append(f"{x}.__class__ in _BOOLS")
-            elif kind == "int64":
-                checks.append(f"{x}.__class__ in _INTS and -_M63 <= {x} < _M63")
-            else:
-                checks.append(f"{x}.__class__ in _INTS and 0 <= {x} < _M32")
-        lines += [f"    if m{i} is not None:",
-                  "        try:",
-                  f"            {unpack}",
-                  "        except (TypeError, ValueError):",
-                  f"            return _slow(t_s, {ms})",
-                  f"        if not ({' and '.join(checks) or 'True'}):",
-                  f"            return _slow(t_s, {ms})"]
-        if enc.array_names:
-            lines.append(f"        _A += ({''.join(local[nm] + ', ' for nm in enc.array_names)})")
-        if enc.scalar_names:
-            lines.append(f"        _S += ({''.join(local[nm] + ', ' for nm in enc.scalar_names)})")
-        lines.append(f"        _w += {enc.width}")
-    lines += [f"    _pat = ({''.join(f'm{i} is not None, ' for i in range(n))})",
-              "    _rows = _B.rows",
-              "    if _rows and _pat != _B.pattern:",
-              "        _drain()",
-              "        _rows = _B.rows",
-              "    _k = len(_rows)",
-              "    if _A:",
-              "        _concat(_A, out=_F[_k, :_w])",
-              "    if not _k:",
-              "        _B.pattern = _pat",
-              "    _rows.append(_S)",
-              "    if _k + 1 >= _cap[0]:",
-              "        _drain()"]
-    from pncli.recorder.wire import T_MAX_S, _bad_time
-    env = {"_T_MAX": T_MAX_S, "_bad_time": _bad_time, "_ACT": active, "_B": batch, "_switch": switch,
-           "_drain": drain, "_slow": slow, "_origin": int(origin_ns), "_ndarray": np.ndarray, "_F8": _F8,
-           "_FLOATS": _FLOATS, "_BOOLS": _BOOLS, "_INTS": _INTS, "_M63": _M63, "_M32": _M32,
-           "_concat": np.concatenate, "_F": batch.F, "_cap": cap}
+             f"    _pat = ({''.join(f'm{i} is not None, ' for i in range(n))})",
+             "    _f = _FAST.get(_pat)",
+             "    if _f is None:",
+             "        _f = _make(_pat)",
+             f"    _f(t_s, {ms}, _pat)"]
     exec("\n".join(lines) + "\n", env)  # noqa: S102 - generated from the codecs
     write = env["write"]
     write.source = "\n".join(lines) + "\n"
+    write.fast = fast
     return write

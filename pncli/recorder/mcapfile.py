@@ -20,7 +20,9 @@ serialises the ones written once (:mod:`mcap.records`).
 
 from __future__ import annotations
 
+import queue
 import struct
+import threading
 import zlib
 
 import numpy as np
@@ -89,6 +91,8 @@ class McapFile:
         self._start: int | None = None
         self._end = 0
         self._chunks = 0
+        self._jobs: queue.Queue = queue.Queue(maxsize=1)
+        self._thread: threading.Thread | None = None
         self._write(MAGIC + _record(Header(profile="", library=library)))
 
     # -- writing ------------------------------------------------------------------
@@ -108,13 +112,15 @@ class McapFile:
             self.failure = f"{exc.strerror or exc} (errno {exc.errno})" if exc.errno else str(exc)
 
     def metadata(self, name: str, record: dict) -> None:
-        """A metadata record, written at once (not in a chunk)."""
+        """A metadata record, written at once (not in a chunk), after the chunks handed over."""
+        self.sync()
         data = _record(Metadata(name=name, metadata=record))
         self._metadata_indexes.append(MetadataIndex(offset=self.pos, length=len(data), name=name))
         self._write(data)
 
     def attach(self, log_time: int, create_time: int, name: str, media_type: str, data: bytes) -> None:
-        """An attachment record, written at once."""
+        """An attachment record, written at once, after the chunks handed over."""
+        self.sync()
         rec = _record(Attachment(create_time=create_time, log_time=log_time, name=name,
                                  media_type=media_type, data=data))
         self._attachment_indexes.append(AttachmentIndex(
@@ -175,7 +181,12 @@ class McapFile:
             self.flush()
 
     def flush(self) -> None:
-        """Write the chunk being filled (if it holds a message) and its message indexes."""
+        """Hand the chunk being filled (if it holds a message) to the compressing thread.
+
+        The chunk is compressed and written, followed by its message indexes, by one
+        thread beside the caller (zstd releases the GIL: on a machine with a free core
+        the compression costs the tick loop nothing); at most one chunk waits for it.
+        """
         if self._one:
             c, t, o = zip(*self._one)
             self._one = []
@@ -188,6 +199,29 @@ class McapFile:
         times = np.concatenate([t for _, t, _ in self._index]).astype(np.uint64)
         offs = np.concatenate([o for _, _, o in self._index]).astype(np.uint64)
         self._parts, self._index, self._size = [], [], 0
+        self._chunks += 1
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="pncli-mcap-chunks", daemon=True)
+            self._thread.start()
+        self._jobs.put((body, cids, times, offs))
+
+    def sync(self) -> None:
+        """Wait until every chunk handed over is written."""
+        if self._thread is not None:
+            self._jobs.join()
+
+    def _run(self) -> None:
+        while True:
+            job = self._jobs.get()
+            try:
+                self._write_chunk(*job)
+            except Exception as exc:  # noqa: BLE001 - noted, as a failed write
+                if self.failure is None:
+                    self.failure = f"{type(exc).__name__}: {exc}"
+            finally:
+                self._jobs.task_done()
+
+    def _write_chunk(self, body: bytes, cids, times, offs) -> None:
         start, end = int(times.min()), int(times.max())
         data = self._compress(body) if self._compress is not None else body
         comp = self.compression.encode()
@@ -211,12 +245,12 @@ class McapFile:
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_at, chunk_length=len(chunk),
             message_index_offsets=index_offsets, message_index_length=len(tail), compression=self.compression,
             compressed_size=len(data), uncompressed_size=len(body)))
-        self._chunks += 1
         self._write(chunk + tail)   # one write: the chunk and its indexes reach the OS together
 
     def finish(self) -> None:
         """The last chunk, the data end, the summary section and the footer."""
         self.flush()
+        self.sync()
         self._write(_record(DataEnd(data_section_crc=0)))
         start = self.pos
         groups = []

@@ -450,7 +450,7 @@ class Recorder:
     def _batched(self, parts, encoders, direct):
         """The tick writer that buffers ticks (:mod:`pncli.recorder.batch`); ``direct`` writes a
         tick of unusual values (after the ticks buffered), message by message."""
-        b = _batch.TickBatch(parts, encoders)
+        b = _batch.TickBatch(parts, encoders, origin_ns=self._origin_ns)
         active = self._active
 
         def switch():
@@ -694,6 +694,8 @@ class Recorder:
         if not self.finished:
             self._drain()
             self._writer.flush()
+            self._writer.sync()
+            self._note_failure()
 
     # -- finishing ----------------------------------------------------------------
     def finish(self, summary: dict | None = None, status: str = "completed", reason: str = "") -> None:
