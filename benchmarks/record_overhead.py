@@ -11,6 +11,11 @@ two ways:
 - *inside* (the headline figure): the time spent inside the recorder's calls, timed
   around each call, less the same timing around the null recorder's calls, as a share
   of the loop (null loop time plus that);
+- *cpu*: the CPU time of the loop and ``finish`` with the recorder less without it
+  (medians), of every thread of the process (``cpu_us_per_tick``: the recorder's
+  chunk thread, which compresses and writes, included) and of the loop's thread alone
+  (``loop_thread_cpu_us_per_tick``); on a shared machine CPU time is much steadier
+  than wall time;
 - *loop*: the loop's wall time with the recorder less without it (medians).  On a
   shared machine the plant's own speed drifts by tens of microseconds per tick
   between runs, so this one is noisy; it also includes indirect costs (caches).
@@ -163,6 +168,7 @@ def measure(ticks: int = 1500, repeats: int = 7, compression: str = "zstd") -> d
     rig, cp = load_rig(), load_controller()
     run_loop(NullRecorder(), 50, rig, cp)  # JIT, caches
     loop_rec, loop_null, inside_rec, inside_null = [], [], [], []
+    cpu_rec, cpu_null, main_rec, main_null = [], [], [], []   # CPU s: every thread, the loop's
     messages = size = 0
     with tempfile.TemporaryDirectory() as d:
         for r in range(repeats):
@@ -172,14 +178,20 @@ def measure(ticks: int = 1500, repeats: int = 7, compression: str = "zstd") -> d
                     path = Path(d) / f"loop{r}.mcap"
                     rec = Recorder(path, record_metadata(rig), compression=compression,
                                    centre_height_m=record_metadata(rig)["geometry"]["centre_height_m"])
+                    c0, m0 = time.process_time(), time.thread_time()
                     loop_rec.append(run_loop(rec, ticks, rig, cp))
-                    rec.finish()
+                    rec.finish()   # the last chunks (compressed by the recorder's thread) included
+                    cpu_rec.append(time.process_time() - c0)
+                    main_rec.append(time.thread_time() - m0)
                     size = path.stat().st_size
                     rd = open_record(path)
                     messages = sum(rd.message_count(t) for t in rd.topics())
                     path.unlink()
                 else:
+                    c0, m0 = time.process_time(), time.thread_time()
                     loop_null.append(run_loop(NullRecorder(), ticks, rig, cp))
+                    cpu_null.append(time.process_time() - c0)
+                    main_null.append(time.thread_time() - m0)
             for what in order:  # the same, timing each recorder call
                 if what == "rec":
                     rec = Recorder(Path(d) / f"timed{r}.mcap", record_metadata(rig),
@@ -202,6 +214,9 @@ def measure(ticks: int = 1500, repeats: int = 7, compression: str = "zstd") -> d
         "loop_us_per_tick_recording": round(rec_loop, 1),
         "loop_us_per_tick_null": round(null_loop, 1),
         "recording_us_per_tick": round(cost, 1),
+        "cpu_us_per_tick": round((float(np.median(cpu_rec)) - float(np.median(cpu_null))) * us, 1),
+        "loop_thread_cpu_us_per_tick": round((float(np.median(main_rec)) - float(np.median(main_null))) * us, 1),
+        "null_loop_cpu_us_per_tick": round(float(np.median(main_null)) * us, 1),
         "percent_of_loop": round(100.0 * cost / rec_loop, 2),
         "messages_per_tick": round(messages / ticks, 2),
         "bytes_per_tick": round(size / ticks, 1),

@@ -433,7 +433,8 @@ def batch_writer(parts, encoders, batch: TickBatch, origin_ns: int, switch, drai
                          else f"        () = m{i}")
             for nm, length in zip(enc.array_names, enc.array_lengths):
                 x = local[nm]
-                checks.append(f"{x}.__class__ is _ndarray and {x}.shape == ({length},)")
+                # a length each (numpy.concatenate checks the rest: 1-D, numbers)
+                checks.append(f"len({x}) == {length}")
                 arrays.append(x)
             for nm, kind in zip(enc.scalar_names, enc.kinds):
                 x = local[nm]
@@ -442,9 +443,10 @@ def batch_writer(parts, encoders, batch: TickBatch, origin_ns: int, switch, drai
                                "uint32": f"{x}.__class__ in _INTS and 0 <= {x} < _M32"}[kind])
                 scalars.append(x)
             width += enc.width
-        lines += ["    except (TypeError, ValueError):",
+        lines += [f"        _usual = {' and '.join(checks) or 'True'}",
+                  "    except (TypeError, ValueError):",
                   f"        return _slow(t_s, {ms})",
-                  f"    if not ({' and '.join(checks) or 'True'}):",
+                  "    if not _usual:",
                   f"        return _slow(t_s, {ms})",
                   "    _rows = _B.rows",
                   "    if _rows and _pat != _B.pattern:",
