@@ -627,3 +627,87 @@ def test_rerun_converts_every_topic(tmp_path):
     rd = open_record(path)
     for topic in rd.topics():  # one row per message, plus one for the channel
         assert rows.get(topic) == rd.message_count(topic) + 1, (topic, rows)
+
+
+# -- the batched tick writer (pncli.recorder.batch) and the streaming reader ------------
+
+def _tick_values(rng, i):
+    """One tick of the session's messages (``pncli.experiments.session._TICK``), with the
+    varints crossing their one-byte limits, an applied_seq of -1 and an infinite angle."""
+    ctrl = tuple(rng.normal(size=6) for _ in range(7)) + (int(rng.integers(0, 40)), float(rng.normal()))
+    h = np.array([0, 0, 0, np.inf, 0, 0.0]) if i == 5 else rng.normal(size=6)
+    sens = (i * 3 + (200 if i > 60 else 0), rng.normal(size=6), rng.normal(size=6), float(rng.normal()),
+            int(rng.integers(0, 2 ** 32)), -1 if i == 0 else int(rng.integers(0, 10 ** 6)))
+    return (ctrl, (h,), sens, (i, rng.random(6), bool(i % 2)), (rng.normal(size=6), rng.normal(size=6)),
+            tuple(rng.normal(size=6) for _ in range(8)), (float(rng.normal()), rng.normal(size=3), rng.normal(size=6)))
+
+
+def test_batched_ticks_are_the_bytes_of_the_per_message_encoder(tmp_path):
+    """A batch of ticks (numba kernel) gives exactly the bytes, log times and order the
+    per-message encoder of pncli.recorder.wire gives; messages logged between ticks follow
+    the tick they came after; a tick of unusual values (a list, None) takes the checked path."""
+    from pncli.experiments.session import _TICK
+    from pncli.recorder import wire
+    from pncli.recorder.scan import scan
+    from pncli.recorder.writer import CODECS
+    rng = np.random.default_rng(3)
+    origin = 1_797_000_000_123_456_789
+    ticks = [(i * 0.01 + (1e-10 if i % 7 == 0 else 0.0), _tick_values(rng, i)) for i in range(300)]
+    ticks[150] = (ticks[150][0], (ticks[150][1][0], ([0.0, 0.0, 0.001, 0.0, 0.0, 0.0],), *ticks[150][1][2:]))
+    path = tmp_path / "b.mcap"
+    with Recorder(path, {}, centre_height_m=CENTRE, time_origin_ns=origin) as rec:
+        write = rec.tick_writer(_TICK)
+        for k, (t, values) in enumerate(ticks):
+            write(t, *values)
+            if k % 50 == 3:
+                rec.event(t, f"event {k}")
+    s = scan(path)
+    got = [(s.channels[m.channel_id].topic, m.log_time, m.data) for m in s.iter_messages()]
+    expected = []
+    for k, (t, values) in enumerate(ticks):
+        ns = origin + round(t * 1e9)
+        for (topic, names), v in zip(_TICK, values):
+            codec = wire.PoseCodec(CENTRE) if topic == "/tf" else CODECS[topic]
+            data = codec.encode(ns, v[0]) if topic == "/tf" else codec.encode(t, **dict(zip(names, v)))
+            expected.append((topic, ns, data))
+        if k % 50 == 3:
+            expected.append(("/events", ns, None))
+    assert [(tp, ns) for tp, ns, _ in got] == [(tp, ns) for tp, ns, _ in expected]
+    assert all(d == e for (_, _, d), (_, _, e) in zip(got, expected) if e is not None)
+    rd = open_record(path)
+    assert rd.summary["message_counts"]["/sensors"] == 300 and rd.message_count("/events") == 6
+
+
+def test_blocks_stream_the_table_chunk_by_chunk(tmp_path):
+    """RecordReader.blocks and iter_arrays give the table a chunk at a time: together, the table."""
+    path = tmp_path / "s.mcap"
+    with Recorder(path, {}, chunk_size=4096) as rec:
+        for k in range(2000):
+            rec.log("/sensors", k * 0.01, seq=k, rod_m=np.full(6, k * 1e-6), pressure_Pa=np.arange(6.0) + k)
+    rd = open_record(path)
+    blocks = list(rd.blocks("/sensors"))
+    assert len(blocks) > 10
+    import pandas as pd
+    pd.testing.assert_frame_equal(pd.concat(blocks, ignore_index=True), rd.table("/sensors"))
+    parts = list(open_record(path).iter_arrays("/sensors", ("t_s", "rod_m")))
+    np.testing.assert_array_equal(np.concatenate([p["rod_m"] for p in parts]), rd.array("/sensors", "rod_m"))
+    assert np.concatenate([p["t_s"] for p in parts]).tolist() == rd.table("/sensors")["t_s"].tolist()
+    view = rd.view(start_s=5.0, end_s=6.0)
+    assert view.message_count("/sensors") == 101 and view.table("/sensors")["seq"].tolist() == list(range(500, 601))
+
+
+def test_minmax_decimator_keeps_each_buckets_extremes():
+    from pncli.plotting.decimate import MinMaxDecimator, bucket_size
+    assert bucket_size(4000) == 1 and bucket_size(360_000) == 180
+    t = np.arange(10_000) * 0.01
+    y = np.sin(t)[:, None] * [1.0, -2.0]
+    y[1234, 0] = 5.0
+    dec = MinMaxDecimator(bucket_size(len(t), max_points=1000))
+    for a in range(0, len(t), 777):   # blocks that do not line up with the buckets
+        dec.add(t[a:a + 777], y[a:a + 777])
+    tt, yy = dec.result()
+    assert len(tt) <= 1002 and yy.max(axis=0).tolist() == y.max(axis=0).tolist()
+    assert yy.min(axis=0).tolist() == y.min(axis=0).tolist() and tt[0] == 0.0 and tt[-1] == t[-1]
+    keep = MinMaxDecimator(1)
+    keep.add(t[:10], y[:10])
+    np.testing.assert_array_equal(keep.result()[1], y[:10])
