@@ -213,6 +213,9 @@ class McapFile:
     def _run(self) -> None:
         while True:
             job = self._jobs.get()
+            if job is None:   # finished: the thread ends
+                self._jobs.task_done()
+                return
             try:
                 self._write_chunk(*job)
             except Exception as exc:  # noqa: BLE001 - noted, as a failed write
@@ -251,6 +254,10 @@ class McapFile:
         """The last chunk, the data end, the summary section and the footer."""
         self.flush()
         self.sync()
+        if self._thread is not None:
+            self._jobs.put(None)
+            self._thread.join()
+            self._thread = None
         self._write(_record(DataEnd(data_section_crc=0)))
         start = self.pos
         groups = []

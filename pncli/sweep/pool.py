@@ -1,7 +1,8 @@
 """Worker processes for ``pncli run all``: the experiments and both sweeps on every core.
 
 :class:`RunPool` is a :class:`concurrent.futures.ProcessPoolExecutor` (forked workers:
-they start with the parent's imports, numba's compiled kernels included) whose workers
+they start with the parent's imports and, after :func:`warm_up`, numba's compiled
+kernels) whose workers
 behave like a ``pncli run`` towards signals: a run in a worker runs in that process's
 main thread, so an interrupt reaches it as ``KeyboardInterrupt`` and it vents the
 valves and finalises its record as after Ctrl-C.  The workers sit in their own process
@@ -18,7 +19,7 @@ import os
 import signal
 from concurrent.futures import Future, ProcessPoolExecutor, wait
 
-__all__ = ["RunPool", "cores"]
+__all__ = ["RunPool", "cores", "warm_up"]
 
 #: In a worker: ``[busy]`` while it runs a task.
 _BUSY = [False]
@@ -30,6 +31,34 @@ def cores() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):
         return max(1, os.cpu_count() or 1)
+
+
+def warm_up() -> None:
+    """Compile, or load from numba's cache, the kernels a run uses, in this process.
+
+    A few closed-loop ticks of the simulated rig, recorded into a temporary file (plant,
+    kinematics, controller, the recorder's kernel).  Called before the workers are forked,
+    so that they start with every kernel compiled: on an empty cache the compilation is
+    done once, not once per worker at the same time.  Never raises.
+    """
+    import tempfile
+    from pathlib import Path
+    try:
+        import numpy as np
+        from pncli.backends.sim import SimBackend
+        from pncli.control.params import load_controller
+        from pncli.control.position import PositionController
+        from pncli.experiments.session import Session
+        from pncli.plant.params import load_rig
+        from pncli.recorder import Recorder
+        backend = SimBackend(load_rig(), seed=0)
+        with tempfile.TemporaryDirectory() as d, Recorder(Path(d) / "warm-up.mcap", {}) as rec:
+            session = Session(backend, PositionController(load_controller(), backend.plant.geometry), rec)
+            with backend:
+                session.first()
+                session.run(3, lambda t: np.zeros(6))
+    except Exception:  # noqa: BLE001 - a warm-up must never stop a run
+        pass
 
 
 def _idle_or_raise(signum, _frame):
@@ -65,8 +94,10 @@ class RunPool:
     finalised before the parent goes on.
     """
 
-    def __init__(self, workers: int | None = None):
+    def __init__(self, workers: int | None = None, warm: bool = True):
         self.workers = int(workers or cores())
+        if warm:
+            warm_up()
         self._executor = ProcessPoolExecutor(max_workers=self.workers,
                                              mp_context=multiprocessing.get_context("fork"),
                                              initializer=_init_worker)
