@@ -99,7 +99,13 @@ class SweepResult:
     ran: int
 
 
-def _connect(scheduler: str | None, workers: int | None):
+def _connect(scheduler: str | None, workers: int | None, warm: bool = False):
+    """A client of ``scheduler``, or of a local cluster of ``workers`` processes (and the cluster).
+
+    ``warm``: the local workers are forked from this process once it has compiled (or
+    loaded from numba's cache) the kernels a run uses (:func:`pncli.sweep.pool.warm_up`),
+    so that no worker spends its first point loading them, and none compiles them.
+    """
     from dask.distributed import Client, LocalCluster
     if scheduler:
         try:
@@ -109,7 +115,14 @@ def _connect(scheduler: str | None, workers: int | None):
                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
     import os
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    if not warm:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        return Client(cluster), cluster
+    import dask
+    from pncli.sweep.pool import warm_up
+    warm_up()
+    with dask.config.set({"distributed.worker.multiprocessing-method": "fork"}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
     return Client(cluster), cluster
 
 
@@ -159,7 +172,7 @@ def start_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | 
         todo.append(pt)
     client = cluster = None
     if todo and pool is None:
-        client, cluster = _connect(scheduler, workers)
+        client, cluster = _connect(scheduler, workers, warm=True)
     try:
         lock = claim_new_dir(logs_dir, f"sweep-{experiment}") if out is None else \
             claim_run_dir(out, "--out", check_markers=False)
