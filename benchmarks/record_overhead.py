@@ -28,7 +28,8 @@ spinning on the second core makes the loop time noisier.
 process, into a temporary folder): its wall time and the time spent in the
 recorder's methods (constructor, logging, ``flush``, ``finish``) and in the per-tick
 writer it makes (:meth:`~pncli.recorder.Recorder.tick_writer`, which the loop logs
-through).
+through), in wall time and in the CPU time of the run's thread (``percent_of_run_cpu``:
+steadier on a shared machine; the recorder's chunk thread, which compresses, is not in it).
 
 Usage::
 
@@ -236,15 +237,17 @@ def measure_run(experiment: str) -> dict:
     import pncli.recorder.writer as writer
     from pncli.cli import main as cli_main
 
-    spent = [0.0]
+    spent = [0.0, 0.0]   # wall, CPU of this thread
+    _cpu = time.thread_time
 
     def timed(fn):
         def call(*args, **kw):
-            t0 = _perf()
+            t0, c0 = _perf(), _cpu()
             try:
                 return fn(*args, **kw)
             finally:
                 spent[0] += _perf() - t0
+                spent[1] += _cpu() - c0
         return call
 
     def timed_tick_writer(self, messages, _make=timed(writer.Recorder.tick_writer)):
@@ -262,19 +265,22 @@ def measure_run(experiment: str) -> dict:
             import contextlib
             import io
             with contextlib.redirect_stdout(io.StringIO()):
-                t0 = _perf()
+                t0, c0 = _perf(), _cpu()
                 try:
                     cli_main(["run", experiment, "--out", str(out), "--json"])
                 except SystemExit as e:  # the command line ends with sys.exit
                     if e.code not in (0, None):
                         raise
-                wall = _perf() - t0
+                wall, cpu = _perf() - t0, _cpu() - c0
             ticks = open_record(out / "record.mcap").message_count("/sensors")
     finally:
         for name, fn in originals.items():
             setattr(writer.Recorder, name, fn)
     return {"run_wall_s": round(wall, 3), "recorder_s": round(spent[0], 3),
-            "percent_of_run": round(100.0 * spent[0] / wall, 2), "ticks": ticks,
+            "percent_of_run": round(100.0 * spent[0] / wall, 2),
+            "run_cpu_s": round(cpu, 3), "recorder_cpu_s": round(spent[1], 3),
+            "percent_of_run_cpu": round(100.0 * spent[1] / cpu, 2),
+            "recorder_cpu_us_per_tick": round(1e6 * spent[1] / max(ticks, 1), 1), "ticks": ticks,
             "experiment": experiment}
 
 
