@@ -101,3 +101,39 @@ def test_unreachable_scheduler_fails_fast(tmp_path, capsys):
                               "tcp://127.0.0.1:9", "--out", str(tmp_path / "x")], capsys)
     assert code == 2 and "cannot reach the Dask scheduler" in err
     assert time.time() - t0 < 15
+
+
+def _wait_for_interrupt(seconds):
+    """A pool task: sleeps until interrupted; says how it ended."""
+    import time as _time
+    try:
+        _time.sleep(seconds)
+        return "slept"
+    except KeyboardInterrupt:
+        return "interrupted"
+
+
+def test_run_pool_interrupt_reaches_the_running_task_only():
+    """RunPool (pncli run all's workers): an interrupt reaches the task that runs, as a
+    KeyboardInterrupt in its process (a run then vents and finalises), not the idle worker,
+    and the pool stays usable until it is closed; tasks not started are cancelled."""
+    from pncli.sweep.pool import RunPool
+    with RunPool(workers=2, warm=False) as pool:
+        assert pool.submit(_wait_for_interrupt, 0.0).result() == "slept"   # both workers are up
+        busy = pool.submit(_wait_for_interrupt, 60.0)
+        time.sleep(1.0)
+        pool.interrupt()
+        assert busy.result(timeout=20) == "interrupted"
+        later = pool.submit(_wait_for_interrupt, 0.0)   # no worker died: the pool is not broken
+        assert later.result(timeout=20) == "slept"
+
+
+def test_sweep_points_draw_no_figures_unless_asked(tmp_path):
+    from pncli.sweep import Grid, run_sweep
+    from pncli.sweep.pool import RunPool
+    with RunPool(workers=1, warm=False) as pool:
+        res = run_sweep("open-loop", Grid({"duration_s": [0.3]}), tmp_path / "a", pool=pool)
+        assert (res.table["status"] == "completed").all()
+        assert not list((tmp_path / "a").glob("*/*.png")) and (tmp_path / "a" / "sweep.parquet").is_file()
+        run_sweep("open-loop", Grid({"duration_s": [0.3]}), tmp_path / "b", pool=pool, figures=True)
+        assert list((tmp_path / "b").glob("*/open_loop.png"))
