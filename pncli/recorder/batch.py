@@ -5,7 +5,7 @@ The tick writer of :mod:`pncli.recorder.wire` encodes every message of a tick in
 to the MCAP writer (7 calls a tick).  :class:`TickBatch` instead copies a tick's arrays
 into one row of a preallocated float64 buffer (one ``numpy.concatenate``) and its
 scalars into a list, and every :data:`BATCH_TICKS` ticks (or at ``flush``/``finish``)
-encodes the whole batch with one call of a small numba kernel (:func:`_encode`), which
+encodes the whole batch with one call of a small numba kernel (:func:`_encode_py`, compiled by :func:`_kernel`), which
 runs each topic's *program* (constant bytes, doubles, varints, the ``/tf`` quaternion,
 the MCAP message record's header) over every row: the MCAP message records of the
 batch, in tick order, ready to be added to a chunk (:mod:`pncli.recorder.mcapfile`).
@@ -22,7 +22,6 @@ of a bad value, so that what is recorded does not depend on the path.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 __all__ = ["BATCH_TICKS", "TickBatch", "batch_parts", "batch_writer"]
@@ -41,7 +40,7 @@ _CONST, _FCOL, _FCOL_PLUS, _SF64, _SBOOL, _SVARINT, _NS, _SEQ, _RECLEN, _STAMP, 
 
 
 class _Program:
-    """A message's encoding as operations of :func:`_encode` (constants in a shared pool)."""
+    """A message's encoding as operations of :func:`_encode_py` (constants in a shared pool)."""
 
     def __init__(self, pool: bytearray, plus: list):
         self.ops: list = []
@@ -122,14 +121,12 @@ def _pose_program(prog: _Program, codec, fcol: int, topic_index: int) -> None:
         prog.op(_QUAT, fcol + 3, j)
 
 
-@numba.njit(cache=True, nogil=True)
 def _put_uint(out, pos, v, nbytes):
     for j in range(nbytes):
         out[pos + j] = (v >> np.uint64(8 * j)) & np.uint64(0xFF)
     return pos + nbytes
 
 
-@numba.njit(cache=True, nogil=True)
 def _put_varint(out, pos, v):
     while v >= np.uint64(0x80):
         out[pos] = (v & np.uint64(0x7F)) | np.uint64(0x80)
@@ -139,8 +136,7 @@ def _put_varint(out, pos, v):
     return pos + 1
 
 
-@numba.njit(cache=True, nogil=True)
-def _encode(F, S, origin, ops, starts, pool, plus, present, seq0, cids, out, offsets, sizes):
+def _encode_py(F, S, origin, ops, starts, pool, plus, present, seq0, cids, out, offsets, sizes):
     """Run each present topic's program over every row of the batch into ``out``.
 
     ``F`` (n, w) the arrays, ``S`` (n, s) the time then the scalars, ``ops`` the programs
@@ -234,6 +230,21 @@ def _encode(F, S, origin, ops, starts, pool, plus, present, seq0, cids, out, off
             sizes[i, k] = pos - start
     return pos
 
+
+
+_KERNEL: list = []
+
+
+def _kernel():
+    """:func:`_encode_py` compiled (numba, cached on disk), at the first batch: importing the
+    recorder does not import numba (``pncli info``, ``pncli logs`` stay quick)."""
+    if not _KERNEL:
+        import numba
+        g = globals()
+        for name in ("_put_uint", "_put_varint"):
+            g[name] = numba.njit(cache=True, nogil=True)(g[name])
+        _KERNEL.append(numba.njit(cache=True, nogil=True)(_encode_py))
+    return _KERNEL[0]
 
 
 def batch_parts(parts):
@@ -363,7 +374,7 @@ class TickBatch:
         out = np.empty(n * longest + 16, dtype=np.uint8)
         offsets = np.zeros((n, T), dtype=np.int64)
         sizes = np.zeros((n, T), dtype=np.int64)
-        end = _encode(self.F[:n], S, self.origin_ns, ops, starts, pool, plus, present, seq0, cids, out,
+        end = _kernel()(self.F[:n], S, self.origin_ns, ops, starts, pool, plus, present, seq0, cids, out,
                       offsets, sizes)
         ticks = out[:end].tobytes()
         keep = present.nonzero()[0]
