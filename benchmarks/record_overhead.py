@@ -36,6 +36,10 @@ Usage::
     python benchmarks/record_overhead.py [--json] [--ticks N] [--repeats N]
                                          [--compression zstd|lz4|none]
     python benchmarks/record_overhead.py --run step-response [--json]
+    python benchmarks/record_overhead.py --replay [--json]
+
+``--replay`` measures the recorder alone (:func:`measure_replay`): recorded session values
+logged through a fresh recorder, CPU time of the logging thread per tick.
 """
 
 from __future__ import annotations
@@ -284,6 +288,48 @@ def measure_run(experiment: str) -> dict:
             "experiment": experiment}
 
 
+def measure_replay(ticks: int = 1000, repeats: int = 7) -> dict:
+    """The recorder alone on recorded session values: CPU time of this thread per tick.
+
+    ``ticks`` ticks of the session loop (simulated rig, Fig. 3 controller, a 2 mm z ramp
+    over the first second, so that ``/legs`` is written as the platform moves) are captured
+    once; then each repeat logs them through a fresh :class:`Recorder`'s tick writer, the
+    same calls the session makes, and flushes (every message encoded, its chunks handed
+    to the writer).  No plant runs in between, so the figure is the recorder's own, and
+    CPU time (``time.thread_time``) keeps it steady on a shared machine; the recorder's
+    chunk thread (zstd) is not in it.  The same file run against an older source tree
+    (``PYTHONPATH``) measures that tree's recorder on the same values.
+    """
+    rig, cp = load_rig(), load_controller()
+    captured = []
+
+    class Capture(NullRecorder):
+        def tick_writer(self, messages):
+            return lambda t_s, *values: captured.append((t_s, values))
+
+    backend = SimBackend(rig, seed=0)
+    session = Session(backend, PositionController(cp, backend.plant.geometry), Capture())
+    with backend:
+        session.first()
+        session.run(ticks, lambda t: np.array([0.0, 0.0, 2e-3 * min(t, 1.0), 0.0, 0.0, 0.0]))
+    meta = record_metadata(rig)
+    from pncli.experiments.session import _TICK
+    per_tick = []
+    with tempfile.TemporaryDirectory() as d:
+        for r in range(repeats + 1):   # the first: caches, the kernel loaded
+            rec = Recorder(Path(d) / f"replay{r}.mcap", meta, centre_height_m=meta["geometry"]["centre_height_m"])
+            write = rec.tick_writer(_TICK)
+            c0 = time.thread_time()
+            for t_s, values in captured:
+                write(t_s, *values)
+            rec.flush()
+            per_tick.append((time.thread_time() - c0) / len(captured))
+            rec.finish()
+    us = [1e6 * x for x in per_tick[1:]]
+    return {"recorder_cpu_us_per_tick": round(float(np.median(us)), 1),
+            "runs_us_per_tick": [round(x, 1) for x in us], "ticks": len(captured), "repeats": repeats}
+
+
 def main(argv=None) -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -292,7 +338,14 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--compression", default="zstd", choices=("zstd", "lz4", "none"))
     ap.add_argument("--run", metavar="EXPERIMENT", help="measure a whole pncli run instead")
+    ap.add_argument("--replay", action="store_true",
+                    help="the recorder alone on recorded session values (CPU time per tick)")
     a = ap.parse_args(argv)
+    if a.replay:
+        res = measure_replay(min(a.ticks, 1000), a.repeats)
+        print(json.dumps(res) if a.json else
+              f"recorder alone: {res['recorder_cpu_us_per_tick']} us of CPU per tick ({res['ticks']} ticks)")
+        return
     if a.run:
         res = measure_run(a.run)
         if a.json:
