@@ -11,6 +11,11 @@ two ways:
 - *inside* (the headline figure): the time spent inside the recorder's calls, timed
   around each call, less the same timing around the null recorder's calls, as a share
   of the loop (null loop time plus that);
+- *cpu*: the CPU time of the loop and ``finish`` with the recorder less without it
+  (medians), of every thread of the process (``cpu_us_per_tick``: the recorder's
+  chunk thread, which compresses and writes, included) and of the loop's thread alone
+  (``loop_thread_cpu_us_per_tick``); on a shared machine CPU time is much steadier
+  than wall time;
 - *loop*: the loop's wall time with the recorder less without it (medians).  On a
   shared machine the plant's own speed drifts by tens of microseconds per tick
   between runs, so this one is noisy; it also includes indirect costs (caches).
@@ -23,13 +28,18 @@ spinning on the second core makes the loop time noisier.
 process, into a temporary folder): its wall time and the time spent in the
 recorder's methods (constructor, logging, ``flush``, ``finish``) and in the per-tick
 writer it makes (:meth:`~pncli.recorder.Recorder.tick_writer`, which the loop logs
-through).
+through), in wall time and in the CPU time of the run's thread (``percent_of_run_cpu``:
+steadier on a shared machine; the recorder's chunk thread, which compresses, is not in it).
 
 Usage::
 
     python benchmarks/record_overhead.py [--json] [--ticks N] [--repeats N]
                                          [--compression zstd|lz4|none]
     python benchmarks/record_overhead.py --run step-response [--json]
+    python benchmarks/record_overhead.py --replay [--json]
+
+``--replay`` measures the recorder alone (:func:`measure_replay`): recorded session values
+logged through a fresh recorder, CPU time of the logging thread per tick.
 """
 
 from __future__ import annotations
@@ -163,6 +173,7 @@ def measure(ticks: int = 1500, repeats: int = 7, compression: str = "zstd") -> d
     rig, cp = load_rig(), load_controller()
     run_loop(NullRecorder(), 50, rig, cp)  # JIT, caches
     loop_rec, loop_null, inside_rec, inside_null = [], [], [], []
+    cpu_rec, cpu_null, main_rec, main_null = [], [], [], []   # CPU s: every thread, the loop's
     messages = size = 0
     with tempfile.TemporaryDirectory() as d:
         for r in range(repeats):
@@ -172,14 +183,20 @@ def measure(ticks: int = 1500, repeats: int = 7, compression: str = "zstd") -> d
                     path = Path(d) / f"loop{r}.mcap"
                     rec = Recorder(path, record_metadata(rig), compression=compression,
                                    centre_height_m=record_metadata(rig)["geometry"]["centre_height_m"])
+                    c0, m0 = time.process_time(), time.thread_time()
                     loop_rec.append(run_loop(rec, ticks, rig, cp))
-                    rec.finish()
+                    rec.finish()   # the last chunks (compressed by the recorder's thread) included
+                    cpu_rec.append(time.process_time() - c0)
+                    main_rec.append(time.thread_time() - m0)
                     size = path.stat().st_size
                     rd = open_record(path)
                     messages = sum(rd.message_count(t) for t in rd.topics())
                     path.unlink()
                 else:
+                    c0, m0 = time.process_time(), time.thread_time()
                     loop_null.append(run_loop(NullRecorder(), ticks, rig, cp))
+                    cpu_null.append(time.process_time() - c0)
+                    main_null.append(time.thread_time() - m0)
             for what in order:  # the same, timing each recorder call
                 if what == "rec":
                     rec = Recorder(Path(d) / f"timed{r}.mcap", record_metadata(rig),
@@ -202,6 +219,9 @@ def measure(ticks: int = 1500, repeats: int = 7, compression: str = "zstd") -> d
         "loop_us_per_tick_recording": round(rec_loop, 1),
         "loop_us_per_tick_null": round(null_loop, 1),
         "recording_us_per_tick": round(cost, 1),
+        "cpu_us_per_tick": round((float(np.median(cpu_rec)) - float(np.median(cpu_null))) * us, 1),
+        "loop_thread_cpu_us_per_tick": round((float(np.median(main_rec)) - float(np.median(main_null))) * us, 1),
+        "null_loop_cpu_us_per_tick": round(float(np.median(main_null)) * us, 1),
         "percent_of_loop": round(100.0 * cost / rec_loop, 2),
         "messages_per_tick": round(messages / ticks, 2),
         "bytes_per_tick": round(size / ticks, 1),
@@ -221,15 +241,17 @@ def measure_run(experiment: str) -> dict:
     import pncli.recorder.writer as writer
     from pncli.app.cli import main as cli_main
 
-    spent = [0.0]
+    spent = [0.0, 0.0]   # wall, CPU of this thread
+    _cpu = time.thread_time
 
     def timed(fn):
         def call(*args, **kw):
-            t0 = _perf()
+            t0, c0 = _perf(), _cpu()
             try:
                 return fn(*args, **kw)
             finally:
                 spent[0] += _perf() - t0
+                spent[1] += _cpu() - c0
         return call
 
     def timed_tick_writer(self, messages, _make=timed(writer.Recorder.tick_writer)):
@@ -247,20 +269,65 @@ def measure_run(experiment: str) -> dict:
             import contextlib
             import io
             with contextlib.redirect_stdout(io.StringIO()):
-                t0 = _perf()
+                t0, c0 = _perf(), _cpu()
                 try:
                     cli_main(["run", experiment, "--out", str(out), "--json"])
                 except SystemExit as e:  # the command line ends with sys.exit
                     if e.code not in (0, None):
                         raise
-                wall = _perf() - t0
+                wall, cpu = _perf() - t0, _cpu() - c0
             ticks = open_record(out / "record.mcap").message_count("/sensors")
     finally:
         for name, fn in originals.items():
             setattr(writer.Recorder, name, fn)
     return {"run_wall_s": round(wall, 3), "recorder_s": round(spent[0], 3),
-            "percent_of_run": round(100.0 * spent[0] / wall, 2), "ticks": ticks,
+            "percent_of_run": round(100.0 * spent[0] / wall, 2),
+            "run_cpu_s": round(cpu, 3), "recorder_cpu_s": round(spent[1], 3),
+            "percent_of_run_cpu": round(100.0 * spent[1] / cpu, 2),
+            "recorder_cpu_us_per_tick": round(1e6 * spent[1] / max(ticks, 1), 1), "ticks": ticks,
             "experiment": experiment}
+
+
+def measure_replay(ticks: int = 1000, repeats: int = 7) -> dict:
+    """The recorder alone on recorded session values: CPU time of this thread per tick.
+
+    ``ticks`` ticks of the session loop (simulated rig, Fig. 3 controller, a 2 mm z ramp
+    over the first second, so that ``/legs`` is written as the platform moves) are captured
+    once; then each repeat logs them through a fresh :class:`Recorder`'s tick writer, the
+    same calls the session makes, and flushes (every message encoded, its chunks handed
+    to the writer).  No plant runs in between, so the figure is the recorder's own, and
+    CPU time (``time.thread_time``) keeps it steady on a shared machine; the recorder's
+    chunk thread (zstd) is not in it.  The same file run against an older source tree
+    (``PYTHONPATH``) measures that tree's recorder on the same values.
+    """
+    rig, cp = load_rig(), load_controller()
+    captured = []
+
+    class Capture(NullRecorder):
+        def tick_writer(self, messages):
+            return lambda t_s, *values: captured.append((t_s, values))
+
+    backend = SimBackend(rig, seed=0)
+    session = Session(backend, PositionController(cp, backend.plant.geometry), Capture())
+    with backend:
+        session.first()
+        session.run(ticks, lambda t: np.array([0.0, 0.0, 2e-3 * min(t, 1.0), 0.0, 0.0, 0.0]))
+    meta = record_metadata(rig)
+    from pncli.experiments.session import _TICK
+    per_tick = []
+    with tempfile.TemporaryDirectory() as d:
+        for r in range(repeats + 1):   # the first: caches, the kernel loaded
+            rec = Recorder(Path(d) / f"replay{r}.mcap", meta, centre_height_m=meta["geometry"]["centre_height_m"])
+            write = rec.tick_writer(_TICK)
+            c0 = time.thread_time()
+            for t_s, values in captured:
+                write(t_s, *values)
+            rec.flush()
+            per_tick.append((time.thread_time() - c0) / len(captured))
+            rec.finish()
+    us = [1e6 * x for x in per_tick[1:]]
+    return {"recorder_cpu_us_per_tick": round(float(np.median(us)), 1),
+            "runs_us_per_tick": [round(x, 1) for x in us], "ticks": len(captured), "repeats": repeats}
 
 
 def main(argv=None) -> None:
@@ -271,7 +338,14 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--compression", default="zstd", choices=("zstd", "lz4", "none"))
     ap.add_argument("--run", metavar="EXPERIMENT", help="measure a whole pncli run instead")
+    ap.add_argument("--replay", action="store_true",
+                    help="the recorder alone on recorded session values (CPU time per tick)")
     a = ap.parse_args(argv)
+    if a.replay:
+        res = measure_replay(min(a.ticks, 1000), a.repeats)
+        print(json.dumps(res) if a.json else
+              f"recorder alone: {res['recorder_cpu_us_per_tick']} us of CPU per tick ({res['ticks']} ticks)")
+        return
     if a.run:
         res = measure_run(a.run)
         if a.json:

@@ -56,6 +56,8 @@ class RunOptions:
     view_connect: str | None = None
     view_save: str | None = None
     foxglove_server: str | None = None
+    #: Draw the run's figures (sweep points do not, unless asked).
+    figures: bool = True
 
 
 @dataclass

@@ -17,33 +17,34 @@ see docs/record.md for the measurements):
 - a loop that logs the same topics every tick makes a :meth:`Recorder.tick_writer`:
   one call per tick, values as tuples (no dict), the time checked once, every
   message encoded by one generated function;
-- the MCAP file is written by the Rust MCAP writer of ``foxglove-sdk`` (chunking,
-  compression, message indexes, summary section): one call per message, 0.5-2 us,
-  instead of ~10-20 us in the pure-Python ``mcap`` writer.
+- the tick writer buffers ticks and encodes a batch of them in one compiled call
+  (:mod:`pncli.recorder.batch`), and :mod:`pncli.recorder.mcapfile` writes the MCAP file
+  (chunks, message indexes, summary section) a chunk at a time, not a call per message.
 
 The file is an unbuffered ``io.FileIO``: each finished chunk, metadata record and
-attachment reaches the operating system at once, and, since its methods are C code,
-no Python code (so no ``KeyboardInterrupt``) can run while the Rust writer updates
-its state: every message is written whole or not at all.
+attachment reaches the operating system at once (docs/record.md: what a crash loses).
+
+The logging methods are :class:`~pncli.recorder.writer_log.MessageLog`'s, what keeps the
+file whole :mod:`pncli.recorder.writer_file`'s.
 
 See docs/record.md for the topics, the metadata records, the crash-safety rules and
-the cost.  The recorder is three rooms: this module (the file, the channels, finishing),
-:mod:`pncli.recorder.writer_log` (the logging methods, :class:`~pncli.recorder.writer_log.MessageLog`)
-and :mod:`pncli.recorder.writer_file` (signals, write failures, the file a crash leaves).
+the cost.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import time
+from functools import partial
 from pathlib import Path
 
-import numpy as np
 
 from pncli import __version__
+from pncli.recorder import batch as _batch
 from pncli.recorder import fox_scene
 from pncli.recorder import metadata as md
 from pncli.recorder import wire
+from pncli.recorder.mcapfile import McapFile, frame_message
 from pncli.recorder.scene import geometry_from_metadata
 from pncli.recorder.schemas import topic_type
 from pncli.recorder.writer_file import _WATCH, _RecordFile, _signals_deferred
@@ -62,6 +63,7 @@ LEGS_PERIOD_S = 0.04
 #: A ``/legs`` message is skipped while the pose moved by less than this since the
 #: last one: m (x, y, z), rad (roll, pitch, yaw); 0.1 mm and 0.06 deg do not show.
 LEGS_TOLERANCE = (1e-4, 1e-3)
+_LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 #: Uncompressed chunk size, bytes: a SIGKILL loses at most this much of the tail.
 DEFAULT_CHUNK_SIZE = 256 * 1024
 #: zstd level of the chunks (level 1: 1.4x faster than the default 3, 1 % larger files).
@@ -70,7 +72,6 @@ ZSTD_LEVEL = 1
 _MEDIA_TYPES = {".toml": "application/toml", ".json": "application/json",
                 ".txt": "text/plain", ".csv": "text/csv", ".md": "text/markdown"}
 
-_NDARRAY = np.ndarray
 
 
 class Recorder(MessageLog):
@@ -120,9 +121,6 @@ class Recorder(MessageLog):
                  compression: str = "zstd", arrow_m_per_N: float = 0.005,
                  legs_period_s: float = LEGS_PERIOD_S, legs_tolerance=LEGS_TOLERANCE,
                  time_origin_ns: int | None = None):
-        import foxglove
-        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-
         self.path = Path(path)
         self.centre_height_m = float(centre_height_m)
         self.arrow_m_per_N = float(arrow_m_per_N)
@@ -142,9 +140,13 @@ class Recorder(MessageLog):
         #: Callables ``f(t_s, text, level)`` told of every event (e.g. a live view).
         self.event_listeners: list = []
         self._server = None
+        #: ``[the batch of a tick writer holding ticks not written yet, or None]``
+        self._active: list = [None]
+        #: ``[ticks per batch]`` (fewer while serving Foxglove live)
+        self._batch_ticks = [_batch.BATCH_TICKS]
         self._origin_ns = int(time.time_ns() if time_origin_ns is None else time_origin_ns)
         self._last[0] = self._origin_ns
-        comp = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
+        comp = {"zstd": "zstd", "lz4": "lz4", "none": ""}
         if compression not in comp:
             raise ValueError(f"compression must be zstd, lz4 or none, got {compression!r}")
         meta = dict(metadata or {})
@@ -168,20 +170,17 @@ class Recorder(MessageLog):
         self._legs_last = [None]  # the pose of the last /legs message
         self._legs_tolerance = (float(legs_tolerance[0]), float(legs_tolerance[1]))
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._foxglove = foxglove
+        self._foxglove = None      # the foxglove module, once serving live
+        self._context = None
+        self._fg_logs: dict = {}   # topic -> the live channel's log function, while serving
+        self._fg_channels: list = []
         self._file = _RecordFile(self.path)
         _WATCH.recorders.add(self)
         try:
-            self._context = foxglove.Context()
-            options = MCAPWriteOptions(
-                compression=comp[compression], chunk_size=int(chunk_size), profile="",
-                compression_level=ZSTD_LEVEL if compression == "zstd" else 0,
-                compression_threads=0, disable_seeking=True)
-            self._writer = foxglove.open_mcap(self._file.raw, context=self._context,
-                                              writer_options=options)
+            self._writer = McapFile(self._file.raw, chunk_size, comp[compression], ZSTD_LEVEL,
+                                    library=f"pncli/{__version__} (numpy-batched MCAP writer)")
             for name, record in records.items():
-                # the MCAP writer skips an empty record: keep it (it decodes to {})
-                self._writer.write_metadata(name, record or {md.JSON_KEYS: "[]"})
+                self._writer.metadata(name, record or {md.JSON_KEYS: "[]"})
             now = time.time_ns()
             for name, data in (attachments or {}).items():
                 if isinstance(data, str):
@@ -189,7 +188,7 @@ class Recorder(MessageLog):
                 media = _MEDIA_TYPES.get(Path(name).suffix.lower(), "application/octet-stream")
                 self._writer.attach(log_time=0, create_time=now, name=str(name), media_type=media,
                                     data=bytes(data))
-            self._writer.flush()  # the metadata and attachments reach the OS before any data
+            self._note_failure()
             if geom is not None:
                 self._put("/scene", self._origin_ns, fox_scene.static_scene(geom, self._origin_ns))
         except BaseException:
@@ -205,17 +204,44 @@ class Recorder(MessageLog):
         return slot
 
     def _open(self, topic: str):
-        """Create the channel of ``topic`` (its first message); its log function."""
+        """Register the channel of ``topic`` (its first message); its log function
+        ``log(data, ns)`` (one message, framed at once; the count is the caller's)."""
         if self.finished:
             raise RuntimeError(f"record {self.path} is already finished")
         tt = topic_type(topic)
-        fg = self._foxglove
+        slot = self._slot(topic)
         with _signals_deferred():
-            ch = self._channels[topic] = fg.Channel(
-                topic, message_encoding="protobuf", context=self._context,
-                schema=fg.Schema(name=tt.schema_name, encoding="protobuf", data=tt.schema_data))
-            log = self._slot(topic)[1] = ch.base.log
+            cid = self._channels[topic] = self._writer.add_channel(topic, tt.schema_name, tt.schema_data)
+            if self._context is not None:
+                self._live_channel(topic)
+            log = slot[1] = partial(self._log_one, topic, cid, slot)
         return log
+
+    def _log_one(self, topic: str, cid: int, slot: list, data: bytes, ns: int) -> None:
+        self._writer.add_one(cid, ns, frame_message(cid, slot[0], ns, data))
+        live = self._fg_logs.get(topic)
+        if live is not None:
+            live(data, ns)
+        self._note_failure()
+
+    def _channel(self, topic: str):
+        """``(channel id, slot)`` of ``topic``, the channel registered at its first message."""
+        slot = self._slot(topic)
+        if slot[1] is None:
+            self._open(topic)
+        return self._channels[topic], slot
+
+    def _live_channel(self, topic: str) -> None:
+        tt = topic_type(topic)
+        fg = self._foxglove
+        ch = fg.Channel(topic, message_encoding="protobuf", context=self._context,
+                        schema=fg.Schema(name=tt.schema_name, encoding="protobuf", data=tt.schema_data))
+        self._fg_logs[topic] = ch.base.log
+        self._fg_channels.append(ch)
+
+    def _note_failure(self) -> None:
+        if self._writer.failure is not None and self.write_failure is None and not self.finished:
+            self.write_failure = self._writer.failure
 
     def _tick_codec(self, topic: str):
         """The codec :meth:`tick_writer` composes for ``topic``."""
@@ -228,6 +254,10 @@ class Recorder(MessageLog):
         return codec
 
     def _put(self, topic: str, ns: int, data: bytes) -> None:
+        b = self._active[0]
+        if b is not None and b.rows:   # after the ticks it followed
+            b.extras.append((len(b.rows), topic, ns, data))
+            return
         slot = self._slot(topic)
         log = slot[1] or self._open(topic)
         if ns > self._last[0]:
@@ -237,13 +267,17 @@ class Recorder(MessageLog):
         slot[0] += 1
         log(data, ns)
 
+    # -- logging ------------------------------------------------------------------
     def flush(self) -> None:
         """Close the chunk being filled and hand it to the OS (costs compression ratio).
 
         Everything logged so far is then readable by ``open_record``.
         """
         if not self.finished:
+            self._drain()
             self._writer.flush()
+            self._writer.sync()
+            self._note_failure()
 
     # -- finishing ----------------------------------------------------------------
     def finish(self, summary: dict | None = None, status: str = "completed", reason: str = "") -> None:
@@ -270,6 +304,8 @@ class Recorder(MessageLog):
         done = False
         try:
             with _signals_deferred():
+                self._drain()   # the ticks buffered go first
+                self._active[0] = None   # a tick writer called from now on raises (switch)
                 self.finished = True
                 self.status = status
                 for slot in self._slots.values():
@@ -282,10 +318,10 @@ class Recorder(MessageLog):
                 record.setdefault("message_counts", {t: s[0] for t, s in self._slots.items() if s[0]})
                 encoded = md.encode(record)
                 self._writer.flush()  # the last chunk goes before the summary record
-                self._writer.write_metadata("summary", encoded)
-                self._writer.close()
-                done = True
-                for channel in self._channels.values():
+                self._writer.metadata("summary", encoded)
+                self._writer.finish()
+                done = self._writer.failure is None
+                for channel in self._fg_channels:
                     channel.close()
         finally:
             if self._server is not None:
@@ -294,11 +330,8 @@ class Recorder(MessageLog):
             if done:
                 self._file.finalised()
             else:
-                self._file.close()
-                try:  # into /dev/null now: the writer is spent, and says nothing at exit
-                    self._writer.close()
-                except Exception:  # noqa: BLE001 - a failed writer refuses to close
-                    pass
+                self._file.close()   # into /dev/null from now on: the record stays as it is
+                self._writer.failure = self._writer.failure or "finished after a failure"
 
     def close(self) -> None:
         """Finish with :attr:`summary` and status ``completed`` if not finished yet."""

@@ -15,6 +15,8 @@ import threading
 import weakref
 from pathlib import Path
 
+
+
 __all__ = []
 
 #: Signals held back while the record is finalised (flush, summary, footer).
@@ -119,3 +121,5 @@ class _RecordFile:
         except OSError:
             pass
         self.raw.close()
+
+

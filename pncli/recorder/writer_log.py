@@ -17,14 +17,17 @@ from functools import partial
 import numpy as np
 
 from pncli.kinematics.rotations import quat_from_x_to
+from pncli.recorder import batch as _batch
 from pncli.recorder import fox_scene
 from pncli.recorder import wire, wire_tick
 from pncli.recorder.schemas import TYPES, topic_type
 from pncli.recorder.topics import array_length
+from pncli.recorder.writer_file import _signals_deferred
 
 __all__ = ["MessageLog", "CODECS"]
 
 _LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+_NDARRAY = np.ndarray
 _T_MAX = wire.T_MAX_S
 
 
@@ -54,10 +57,11 @@ CODECS = {topic: wire.flat_codec(tt.cls, {n: array_length(c) for n, _, c in tt.f
           or _RuntimeCodec(tt.cls) for topic, tt in TYPES.items() if tt.fields}
 
 
-class MessageLog:
-    """The logging methods of :class:`~pncli.recorder.writer.Recorder` (a mixin: the state is the recorder's)."""
 
-    # -- logging ------------------------------------------------------------------
+class MessageLog:
+    """The logging methods of :class:`~pncli.recorder.writer.Recorder` (its channels, file and
+    finishing are the recorder's own)."""
+
     def tick_writer(self, messages):
         """One function that logs several messages of one device time in one call.
 
@@ -88,11 +92,57 @@ class MessageLog:
         """
         parts = [(topic, self._tick_codec(topic), tuple(names), self._slot(topic),
                   partial(self._open, topic)) for topic, names in messages]
-        write = wire_tick.tick_writer(parts, self._last, self._origin_ns)
+        direct = wire_tick.tick_writer(parts, self._last, self._origin_ns)
+        encoders = _batch.batch_parts(parts)
+        write = direct if encoders is None else self._batched(parts, encoders, direct)
         topics = [topic for topic, _ in messages]
         if self._legs is None or "/tf" not in topics:
             return write
         return self._with_legs(write, topics.index("/tf"))
+
+    def _batched(self, parts, encoders, direct):
+        """The tick writer that buffers ticks (:mod:`pncli.recorder.batch`); ``direct`` writes a
+        tick of unusual values (after the ticks buffered), message by message."""
+        b = _batch.TickBatch(parts, encoders, origin_ns=self._origin_ns)
+        active = self._active
+
+        def switch():
+            if self.finished:
+                raise RuntimeError(f"record {self.path} is already finished")
+            self._drain()
+            active[0] = b
+
+        def slow(t_s, *values):
+            self._drain()
+            return direct(t_s, *values)
+
+        return _batch.batch_writer(parts, encoders, b, self._origin_ns, switch, self._drain, slow,
+                                   self._batch_ticks, active)
+
+    def _drain(self) -> None:
+        """Encode and write the ticks buffered (and what was logged between them), in order."""
+        b = self._active[0]
+        if b is None or not (b.rows or b.extras):
+            return
+        with _signals_deferred():
+            body, cids, times, offsets = b.take(self._channel)
+            if len(times):
+                hi = int(times.max())
+                if hi > self._last[0]:
+                    self._last[0] = hi
+                self._writer.add(body, cids, times, offsets)
+                if self._fg_logs:
+                    self._serve_batch(body, cids, times, offsets)
+            self._note_failure()
+
+    def _serve_batch(self, body: bytes, cids, times, offsets) -> None:
+        """Offer the messages of a batch to the live Foxglove clients."""
+        topics = {cid: t for t, cid in self._channels.items()}
+        for cid, ns, off in zip(cids.tolist(), times.tolist(), offsets.tolist()):
+            length = int.from_bytes(body[off + 1:off + 9], "little")
+            live = self._fg_logs.get(topics.get(cid))
+            if live is not None:
+                live(body[off + 31:off + 9 + length], ns)
 
     def _with_legs(self, write, i: int):
         """``write`` followed, every :attr:`_legs_period_ns`, by ``/legs`` from the pose
@@ -278,6 +328,14 @@ class MessageLog:
                     ns = max(rec._last[0], rec._origin_ns)
                     rec._put("/scene", ns, fox_scene.static_scene(rec._legs.geom, ns))
 
+        import foxglove
+        self._drain()
+        self._batch_ticks[0] = 4   # live: a batch every 40 ms of device time
+        self._foxglove = foxglove
+        self._context = foxglove.Context()
+        for topic in self._channels:
+            self._live_channel(topic)
         self._server = self._foxglove.start_server(name="pncli", host=host, port=int(port),
                                                    context=self._context, server_listener=_Listener())
         return self._server
+
