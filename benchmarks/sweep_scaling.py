@@ -1,4 +1,4 @@
-"""Sweep scaling: a 16-point sweep on a local Dask cluster with 1 and with 2 workers.
+"""Sweep scaling: a 16-point sweep on this machine's worker processes, 1 and 2 of them.
 
     python benchmarks/sweep_scaling.py [--json] [--points 16]
 

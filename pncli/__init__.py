@@ -20,5 +20,14 @@ data flowing one way (backend -> controller -> backend, the recorder listening):
 - :mod:`pncli.config`      typed, validated parameter and experiment files (TOML)
 """
 
+import os as _os
+
+# The simulator's and the controller's matrices are 6 x 6: threads of the BLAS under numpy only
+# compete with the other runs of a sweep or `pncli run all` (one process per core; measured:
+# 16-point sweep 1.5-1.67x on 2 workers with them, 1.8x without).  Set before numpy loads;
+# a value in the environment wins.
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    _os.environ.setdefault(_name, "1")
+
 __version__ = "0.1.0"
 __all__ = ["__version__"]

@@ -203,9 +203,10 @@ def run_all(as_json, **kw):
               help="A parameter of the experiment file and its values: a list 1,2,5 or a range 1:8:0.5 "
                    "(stop included). Repeat for a map.")
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
-              help="An existing Dask scheduler (default: a local cluster, one worker per core).")
+              help="An existing Dask scheduler to run the points on (default: worker processes on this "
+                   "machine, one per core).")
 @click.option("--workers", type=click.IntRange(1, 256), default=None,
-              help="Workers of the local cluster (default: cores).")
+              help="Worker processes on this machine (default: cores; the cluster's own with --scheduler).")
 @click.option("--out", type=click.Path(), default=None, help="Sweep folder (default: logs/<time>-sweep-<experiment>); "
               "an interrupted sweep started again with the same --out skips the points already done.")
 @click.option("--seed", type=SEED, default=0, show_default=True)

@@ -59,6 +59,8 @@ class StepResponse(Experiment):
     title = "Fig. 8: positioning step responses"
     Params = StepParams
     Checks = StepChecks
+    #: a sweep plots each axis's checked deviation and cross-coupling (of 48 numeric metrics)
+    sweep_metrics = tuple(f"{a}.{m}" for m in ("rms_dev_pct", "max_cross_coupling_pct") for a in AXES)
 
     def validate(self, ctx) -> None:
         p = self.p

@@ -5,7 +5,8 @@ The tick writer of :mod:`pncli.recorder.wire` encodes every message of a tick in
 to the MCAP writer (7 calls a tick).  :class:`TickBatch` instead copies a tick's arrays
 into one row of a preallocated float64 buffer (one ``numpy.concatenate``) and its
 scalars into a list, and every :data:`BATCH_TICKS` ticks (or at ``flush``/``finish``)
-encodes the whole batch with one call of a small numba kernel (:func:`_encode_py`, compiled by :func:`_kernel`), which
+encodes the whole batch with one call of a small numba kernel (:func:`pncli.recorder.batch_encode._encode_py`, compiled by
+:func:`pncli.recorder.batch_encode.kernel`), which
 runs each topic's *program* (constant bytes, doubles, varints, the ``/tf`` quaternion,
 the MCAP message record's header) over every row: the MCAP message records of the
 batch, in tick order, ready to be added to a chunk (:mod:`pncli.recorder.mcapfile`).
@@ -24,6 +25,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from pncli.recorder.batch_encode import (CONST, FCOL, FCOL_PLUS, NS, QUAT, RECLEN, SEQ, SF64, Program, flat_program,
+                                        kernel, pose_program)
+from pncli.recorder.mcapfile import frame_message
+from pncli.recorder.wire import T_MAX_S, FlatCodec, PoseCodec, _bad_time
+
 __all__ = ["BATCH_TICKS", "TickBatch", "batch_parts", "batch_writer"]
 
 #: Ticks buffered before they are encoded and written (1.28 s at 100 Hz; a record's
@@ -35,222 +41,9 @@ _FLOATS = frozenset((float, np.float64))
 _INTS = frozenset((int, np.int64, np.int32, np.uint32, np.int16, np.uint8, np.uint16))
 _BOOLS = frozenset((bool, np.bool_))
 
-# program operations: (op, a, b)
-_CONST, _FCOL, _FCOL_PLUS, _SF64, _SBOOL, _SVARINT, _NS, _SEQ, _RECLEN, _STAMP, _STAMP_LEN, _STAMP_END, _QUAT = range(13)
-
-
-class _Program:
-    """A message's encoding as operations of :func:`_encode_py` (constants in a shared pool)."""
-
-    def __init__(self, pool: bytearray, plus: list):
-        self.ops: list = []
-        self.pool, self.plus = pool, plus
-
-    def const(self, data: bytes) -> None:
-        if data:
-            self.ops.append((_CONST, len(self.pool), len(data)))
-            self.pool += data
-
-    def op(self, code: int, a: int = 0, b: int = 0) -> None:
-        self.ops.append((code, a, b))
-
-    def header(self, topic_index: int) -> None:
-        """The MCAP message record's header (opcode, length, channel, sequence, log and publish time)."""
-        self.const(b"\x05")
-        self.op(_RECLEN)
-        self.op(_CONST, -1, topic_index)   # the channel id (2 bytes), filled per batch
-        self.op(_SEQ, topic_index)
-        self.op(_NS)
-        self.op(_NS)
-
-
-def _flat_program(prog: _Program, codec, names, fcol: int, scol: dict, topic_index: int) -> None:
-    from pncli.recorder.wire import _prefix
-    prog.header(topic_index)
-    for key, name, double in codec._fixed:
-        prog.const(bytes((key,)))
-        if name == "t_s":
-            prog.op(_SF64, 0)
-        elif name in scol:
-            prog.op(_SF64 if double else _SBOOL, scol[name])
-        else:
-            prog.const(bytes(8) if double else b"\x00")
-    for key, name, _fn, _end in codec._varints:
-        prog.const(bytes((key,)))
-        if name in scol:
-            prog.op(_SVARINT, scol[name])
-        else:
-            prog.const(b"\x00")
-    given = set(names)
-    c = fcol
-    order = [n for n in names]
-    cols = {}
-    for n in order:
-        for _, an, length in codec._arrays:
-            if an == n:
-                cols[n] = c
-                c += length
-    for key, name, length in codec._arrays:
-        if name not in given:
-            continue   # not given: its default, an empty packed field (nothing written)
-        prog.const(_prefix(key, length))
-        for j in range(length):
-            prog.op(_FCOL, cols[name] + j)
-
-
-def _pose_program(prog: _Program, codec, fcol: int, topic_index: int) -> None:
-    from pncli.recorder.wire import _string
-    prog.header(topic_index)
-    prog.const(b"\x0a")
-    prog.op(_STAMP_LEN)
-    prog.op(_STAMP, 0x08, 0)   # seconds, omitted when 0
-    prog.op(_STAMP, 0x10, 1)   # nanoseconds, omitted when 0
-    prog.op(_STAMP_END)
-    prog.const(_string(0x12, codec.parent) + _string(0x1A, codec.child))
-    prog.const(bytes((0x22, 27)))
-    prog.const(b"\x09")
-    prog.op(_FCOL, fcol)
-    prog.const(b"\x11")
-    prog.op(_FCOL, fcol + 1)
-    prog.const(b"\x19")
-    prog.plus.append(codec.centre_height_m)
-    prog.op(_FCOL_PLUS, fcol + 2, len(prog.plus) - 1)
-    prog.const(bytes((0x2A, 36)))
-    for j, key in enumerate((0x09, 0x11, 0x19, 0x21)):
-        prog.const(bytes((key,)))
-        prog.op(_QUAT, fcol + 3, j)
-
-
-def _put_uint(out, pos, v, nbytes):
-    for j in range(nbytes):
-        out[pos + j] = (v >> np.uint64(8 * j)) & np.uint64(0xFF)
-    return pos + nbytes
-
-
-def _put_varint(out, pos, v):
-    while v >= np.uint64(0x80):
-        out[pos] = (v & np.uint64(0x7F)) | np.uint64(0x80)
-        v = v >> np.uint64(7)
-        pos += 1
-    out[pos] = v
-    return pos + 1
-
-
-def _encode_py(F, S, origin, ops, starts, pool, plus, present, seq0, cids, out, offsets, sizes):
-    """Run each present topic's program over every row of the batch into ``out``.
-
-    ``F`` (n, w) the arrays, ``S`` (n, s) the time then the scalars, ``ops`` the programs
-    (rows ``starts[t]:starts[t + 1]`` for topic t), ``out`` the output bytes; fills
-    ``offsets`` and ``sizes`` (n, topics) of each record; returns the bytes written.
-    """
-    n = F.shape[0]
-    T = present.shape[0]
-    pos = 0
-    f64 = np.empty(1, np.float64)
-    f64b = f64.view(np.uint8)
-    for i in range(n):
-        t = S[i, 0]
-        ns = np.int64(origin) + np.int64(np.rint(t * 1e9))
-        for k in range(T):
-            if not present[k]:
-                continue
-            start = pos
-            reclen_at = -1
-            stamp_at = -1
-            for q in range(starts[k], starts[k + 1]):
-                op = ops[q, 0]
-                a = ops[q, 1]
-                b = ops[q, 2]
-                if op == 0:      # constant bytes (a = -1: the channel id)
-                    if a < 0:
-                        c = cids[b]
-                        out[pos] = c & 0xFF
-                        out[pos + 1] = (c >> 8) & 0xFF
-                        pos += 2
-                    else:
-                        for j in range(b):
-                            out[pos + j] = pool[a + j]
-                        pos += b
-                elif op == 1 or op == 2 or op == 3 or op == 12:
-                    if op == 1:
-                        x = F[i, a]
-                    elif op == 2:
-                        x = F[i, a] + plus[b]
-                    elif op == 3:
-                        x = S[i, a]
-                    else:        # the quaternion of Rz(yaw) Ry(pitch) Rx(roll), component b
-                        hr = F[i, a] * 0.5
-                        hp = F[i, a + 1] * 0.5
-                        hy = F[i, a + 2] * 0.5
-                        cr = np.cos(hr)
-                        sr = np.sin(hr)
-                        cp = np.cos(hp)
-                        sp = np.sin(hp)
-                        cy = np.cos(hy)
-                        sy = np.sin(hy)
-                        if not (np.isfinite(F[i, a]) and np.isfinite(F[i, a + 1]) and np.isfinite(F[i, a + 2])):
-                            x = np.nan
-                        elif b == 0:
-                            x = sr * cp * cy - cr * sp * sy
-                        elif b == 1:
-                            x = cr * sp * cy + sr * cp * sy
-                        elif b == 2:
-                            x = cr * cp * sy - sr * sp * cy
-                        else:
-                            x = cr * cp * cy + sr * sp * sy
-                    f64[0] = x
-                    for j in range(8):
-                        out[pos + j] = f64b[j]
-                    pos += 8
-                elif op == 4:    # bool
-                    out[pos] = 1 if S[i, a] != 0.0 else 0
-                    pos += 1
-                elif op == 5:    # varint of an integer (two's complement)
-                    pos = _put_varint(out, pos, np.uint64(np.int64(S[i, a])))
-                elif op == 6:    # log time, u64
-                    pos = _put_uint(out, pos, np.uint64(ns), 8)
-                elif op == 7:    # sequence, u32
-                    pos = _put_uint(out, pos, np.uint64((seq0[a] + i + 1) & 0xFFFFFFFF), 4)
-                elif op == 8:    # the record's length, u64, filled at the end
-                    reclen_at = pos
-                    pos += 8
-                elif op == 9:    # a time stamp field (a = key; b = 0 seconds, 1 nanoseconds), omitted when 0
-                    v = ns // 1000000000 if b == 0 else ns % 1000000000
-                    if v != 0:
-                        out[pos] = a
-                        pos = _put_varint(out, pos + 1, np.uint64(v))
-                elif op == 10:   # the time stamp's length, one byte, filled at op 11
-                    stamp_at = pos
-                    pos += 1
-                elif op == 11:
-                    out[stamp_at] = pos - stamp_at - 1
-            if reclen_at >= 0:
-                _put_uint(out, reclen_at, np.uint64(pos - start - 9), 8)
-            offsets[i, k] = start
-            sizes[i, k] = pos - start
-    return pos
-
-
-
-_KERNEL: list = []
-
-
-def _kernel():
-    """:func:`_encode_py` compiled (numba, cached on disk), at the first batch: importing the
-    recorder does not import numba (``pncli info``, ``pncli logs`` stay quick)."""
-    if not _KERNEL:
-        import numba
-        g = globals()
-        for name in ("_put_uint", "_put_varint"):
-            g[name] = numba.njit(cache=True, nogil=True)(g[name])
-        _KERNEL.append(numba.njit(cache=True, nogil=True)(_encode_py))
-    return _KERNEL[0]
-
-
 def batch_parts(parts):
     """The batch encoders of a tick writer's ``parts`` (see :func:`pncli.recorder.wire.tick_writer`),
     or None when one of them cannot be batched (a string field, an array without a length)."""
-    from pncli.recorder.wire import FlatCodec, PoseCodec
     out = []
     for topic, codec, names, _slot, _open in parts:
         if isinstance(codec, PoseCodec):
@@ -318,21 +111,21 @@ class TickBatch:
         fcol, scol = 0, 1
         longest = 0
         for k, (present, enc) in enumerate(zip(pattern, self.encoders)):
-            prog = _Program(pool, plus)
+            prog = Program(pool, plus)
             if present:
                 if enc.pose:
-                    _pose_program(prog, enc.codec, fcol, k)
+                    pose_program(prog, enc.codec, fcol, k)
                 else:
                     cols = {}
                     for name in enc.scalar_names:
                         cols[name] = scol
                         scol += 1
-                    _flat_program(prog, enc.codec, enc.names, fcol, cols, k)
+                    flat_program(prog, enc.codec, enc.names, fcol, cols, k)
                 fcol += enc.width
             ops += prog.ops
             starts.append(len(ops))
-            longest += sum(b if op == _CONST and a >= 0 else 2 if op == _CONST else 8 if op in (
-                _FCOL, _FCOL_PLUS, _SF64, _QUAT, _NS, _RECLEN) else 4 if op == _SEQ else 11 for op, a, b in prog.ops)
+            longest += sum(b if op == CONST and a >= 0 else 2 if op == CONST else 8 if op in (
+                FCOL, FCOL_PLUS, SF64, QUAT, NS, RECLEN) else 4 if op == SEQ else 11 for op, a, b in prog.ops)
         got = (np.array(ops or [(0, 0, 0)], dtype=np.int64).reshape(-1, 3), np.array(starts, dtype=np.int64),
                np.frombuffer(bytes(pool) or b"\x00", dtype=np.uint8), np.array(plus or [0.0], dtype=np.float64),
                longest)
@@ -345,7 +138,6 @@ class TickBatch:
         ``channel(topic) -> (channel id, slot)``; each slot's count (the sequence number
         of its channel's last message) is advanced.  Empties the batch.
         """
-        from pncli.recorder.mcapfile import frame_message
         rows, pattern, extras = self.rows, self.pattern, self.extras
         self.rows, self.extras, self.pattern = [], [], None
         n = len(rows)
@@ -374,7 +166,7 @@ class TickBatch:
         out = np.empty(n * longest + 16, dtype=np.uint8)
         offsets = np.zeros((n, T), dtype=np.int64)
         sizes = np.zeros((n, T), dtype=np.int64)
-        end = _kernel()(self.F[:n], S, self.origin_ns, ops, starts, pool, plus, present, seq0, cids, out,
+        end = kernel()(self.F[:n], S, self.origin_ns, ops, starts, pool, plus, present, seq0, cids, out,
                       offsets, sizes)
         ticks = out[:end].tobytes()
         keep = present.nonzero()[0]
@@ -424,7 +216,6 @@ def batch_writer(parts, encoders, batch: TickBatch, origin_ns: int, switch, drai
     generated once per pattern of the topics given (None or not): straight-line checks,
     one ``numpy.concatenate`` into the batch's next row, one list for the scalars.
     """
-    from pncli.recorder.wire import T_MAX_S, _bad_time
     n = len(parts)
     ms = ", ".join(f"m{i}" for i in range(n))
     fast: dict = {}

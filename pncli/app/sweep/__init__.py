@@ -1,4 +1,4 @@
-"""Parameter sweeps of an experiment on a Dask cluster (``pncli sweep``)."""
+"""Parameter sweeps of an experiment on this machine's cores or a Dask cluster (``pncli sweep``)."""
 
 from pncli.app.sweep.grid import Grid, parse_grid_arg, resolve_name
 from pncli.app.sweep.run import SweepResult, run_sweep

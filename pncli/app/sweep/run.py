@@ -1,7 +1,8 @@
-"""Run every point of a sweep, each with its own record, on a Dask cluster.
+"""Run every point of a sweep, each with its own record, on this machine or a Dask cluster.
 
-A local cluster by default (one single-threaded worker process per core), or an
-existing scheduler (``--scheduler tcp://HOST:PORT``).  Each point runs the experiment
+Worker processes forked on this machine by default (one per core,
+:class:`pncli.app.sweep.pool.RunPool`: nothing to start, where a local Dask cluster cost about
+2 s a sweep), or an existing Dask scheduler (``--scheduler tcp://HOST:PORT``).  Each point runs the experiment
 under the normal run contract in ``<sweep>/<point id>/``; a point whose folder already
 holds a completed ``summary.json`` is skipped, so an interrupted sweep started again
 resumes.  A failing point is recorded (status and reason), not fatal.  Results gather
@@ -19,7 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from pncli.app.sweep.grid import Grid
-from pncli.app.sweep.pool import warm_up
+from pncli.app.sweep.pool import RunPool, warm_up
 from pncli.errors import PncliError
 from pncli.experiments.registry import get_experiment
 from pncli.experiments.runner import RunOptions, prepare_run, run_experiment
@@ -132,8 +133,9 @@ def run_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | No
 
     ``out`` None: a new folder ``<logs_dir>/<time>-sweep-<experiment>[-N]``.  The folder is
     created (and locked for the sweep's lifetime) only once the cluster is reachable.
-    ``pool``: a :class:`pncli.app.sweep.pool.RunPool` (``pncli run all``'s worker processes)
-    to run the points on instead of a Dask cluster.  ``figures``: each point draws its own
+    ``scheduler``: the points run on that Dask cluster; without one they run on forked
+    worker processes of this machine (:class:`pncli.app.sweep.pool.RunPool`, ``workers`` of
+    them, default one per core), or on ``pool`` (``pncli run all``'s).  ``figures``: each point draws its own
     figures too (default: only the sweep's figure).
     """
     return start_sweep(experiment, grid, out, scheduler=scheduler, workers=workers, seed=seed, config=config,
@@ -167,9 +169,12 @@ def start_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | 
             except json.JSONDecodeError:
                 pass
         todo.append(pt)
-    client = cluster = None
+    client = cluster = own_pool = None
     if todo and pool is None:
-        client, cluster = _connect(scheduler, workers, warm=True)
+        if scheduler:
+            client, cluster = _connect(scheduler, workers, warm=True)
+        else:   # on this machine: forked workers, no cluster to start
+            pool = own_pool = RunPool(workers)
     try:
         lock = claim_new_dir(logs_dir, f"sweep-{experiment}") if out is None else \
             claim_run_dir(out, "--out", check_markers=False)
@@ -178,9 +183,11 @@ def start_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | 
             client.close()
         if cluster is not None:
             cluster.close()
+        if own_pool is not None:
+            own_pool.close()
         raise
     out = lock.folder
-    sweep = PendingSweep(experiment, grid, out, points, todo, done, lock, client, cluster, progress)
+    sweep = PendingSweep(experiment, grid, out, points, todo, done, lock, client, cluster, progress, own_pool)
     try:
         args = (seed, config, str(calibration) if calibration else None, rig, figures)
         if pool is not None:
@@ -200,10 +207,11 @@ def start_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | 
 class PendingSweep:
     """A sweep whose points are submitted (:func:`start_sweep`); :meth:`result` gathers them."""
 
-    def __init__(self, experiment, grid, out, points, todo, done, lock, client, cluster, progress):
+    def __init__(self, experiment, grid, out, points, todo, done, lock, client, cluster, progress, own_pool=None):
         self.experiment, self.grid, self.out, self.points = experiment, grid, out, points
         self.todo, self.done, self.lock, self.progress = todo, done, lock, progress
         self.client, self.cluster = client, cluster
+        self.own_pool = own_pool   # the local workers this sweep started (closed with it)
         self.futures: dict = {}
 
     def close(self) -> None:
@@ -212,6 +220,11 @@ class PendingSweep:
         for fut in futures:
             if not fut.done():
                 fut.cancel()
+        if self.own_pool is not None:   # a point still running is stopped as a run stops (vented, finalised)
+            pool, self.own_pool = self.own_pool, None
+            if any(not f.done() for f in futures):
+                pool.interrupt()
+            pool.close()
         if self.client is not None:
             client, self.client = self.client, None
             client.close()
