@@ -29,6 +29,7 @@ from pncli.recorder.batch_encode import (CONST, FCOL, FCOL_PLUS, NS, QUAT, RECLE
                                         kernel, pose_program)
 from pncli.recorder.mcapfile import frame_message
 from pncli.recorder.wire import T_MAX_S, FlatCodec, PoseCodec, _bad_time
+from pncli.recorder.wire_tick import TIME_CHECK_LINES
 
 __all__ = ["BATCH_TICKS", "TickBatch", "batch_parts", "batch_writer"]
 
@@ -274,12 +275,7 @@ def batch_writer(parts, encoders, batch: TickBatch, origin_ns: int, switch, drai
 
     env["_make"] = make
     lines = [f"def write(t_s, {ms}):",
-             "    try:",
-             "        _ok = 0.0 <= t_s < _T_MAX",
-             "    except TypeError:",
-             "        _ok = False",
-             "    if not _ok:",
-             "        _bad_time(t_s)",
+             *TIME_CHECK_LINES,
              "    if _ACT[0] is not _B:",
              "        _switch()",
              f"    _pat = ({''.join(f'm{i} is not None, ' for i in range(n))})",

@@ -9,7 +9,17 @@ from __future__ import annotations
 
 from pncli.recorder.wire import _exec
 
-__all__ = ["tick_writer"]
+__all__ = ["tick_writer", "TIME_CHECK_LINES"]
+
+
+#: The first lines of a generated ``write(t_s, ...)``: the device time checked once
+#: (``_T_MAX``, ``_bad_time`` in its globals); also :mod:`pncli.recorder.batch`'s.
+TIME_CHECK_LINES = ("    try:",
+                    "        _ok = 0.0 <= t_s < _T_MAX",
+                    "    except TypeError:",
+                    "        _ok = False",
+                    "    if not _ok:",
+                    "        _bad_time(t_s)")
 
 
 def tick_writer(parts, last: list, origin_ns: int = 0):
@@ -55,12 +65,7 @@ def tick_writer(parts, last: list, origin_ns: int = 0):
         logging += _logging_code(i)
         env.update(codec.globals(f"m{i}_"), **{f"_slot{i}": slot, f"_open{i}": open_channel})
     source = "\n".join([f"def write(t_s, {', '.join(f'm{i}' for i in range(len(parts)))}):",
-                        "    try:",
-                        "        _ok = 0.0 <= t_s < _T_MAX",
-                        "    except TypeError:",
-                        "        _ok = False",
-                        "    if not _ok:",
-                        "        _bad_time(t_s)",
+                        *TIME_CHECK_LINES,
                         "    _ns = _origin + round(t_s * 1e9)",
                         *encoding, *logging]) + "\n"
     return _exec(source, env)["write"]

@@ -35,6 +35,16 @@ def _bad_time(t_s) -> ValueError:
     return ValueError(f"t_s must be finite and in [0, {_T_MAX:g}) s (device clock), got {t_s!r}")
 
 
+def _check_time(t_s) -> None:
+    """Raise the one error of a device time that is not a number in ``[0, T_MAX)``."""
+    try:
+        ok = 0.0 <= t_s < _T_MAX
+    except TypeError:
+        ok = False
+    if not ok:
+        raise _bad_time(t_s)
+
+
 class _RuntimeCodec:
     """Fallback for a message the fast encoder does not handle: the protobuf runtime."""
 
@@ -237,12 +247,7 @@ class MessageLog:
         force_N : array_like, shape (3,)
             Force applied to the platform, base frame, N.
         """
-        try:
-            ok = 0.0 <= t_s < _T_MAX
-        except TypeError:
-            ok = False
-        if not ok:
-            raise _bad_time(t_s)
+        _check_time(t_s)
         p = np.asarray(point_m, dtype=float).reshape(3)
         f = np.asarray(force_N, dtype=float).reshape(3)
         msg = self._contact
@@ -290,12 +295,7 @@ class MessageLog:
             Default ``warning`` for a text starting with ``aborted``, ``interrupted`` or
             ``warning``, else ``info``.
         """
-        try:
-            ok = 0.0 <= t_s < _T_MAX
-        except TypeError:
-            ok = False
-        if not ok:
-            raise _bad_time(t_s)
+        _check_time(t_s)
         text = str(text)
         if level is None:
             level = "warning" if text.lower().startswith(("aborted", "interrupted", "warning")) else "info"
