@@ -66,3 +66,36 @@ def test_sigkill_leaves_complete_chunks_that_recover_makes_whole(tmp_path):
     assert rd2.message_count("/sensors") == n
     seq = rd2.array("/sensors", "seq")[:, 0]
     assert (seq == seq[0] + range(len(seq))).all()  # every message of the complete chunks, in order
+
+
+SWEEP = """
+import sys
+from pncli.app.cli import main
+main(["sweep", "compliance-frequency", "--grid", "kd_N_per_mm=3:6:1", "--workers", "2", "--out", sys.argv[1]])
+"""
+
+
+def test_sigterm_on_a_sweep_stops_its_points_and_its_workers(tmp_path):
+    """`pncli sweep` on this machine's workers: SIGTERM ends the points running as a run ends
+    (interrupted, record finalised), leaves no worker behind, exits 130."""
+    out = tmp_path / "sweep"
+    p = subprocess.Popen([sys.executable, "-c", SWEEP, str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    t0 = time.time()
+    while not list(out.glob("*/record.mcap")) or min(f.stat().st_size for f in out.glob("*/record.mcap")) < 300_000:
+        assert p.poll() is None, p.stderr.read().decode()[-500:]
+        assert time.time() - t0 < 90, "no point started recording"
+        time.sleep(0.05)
+    workers = subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True).stdout.split()
+    assert workers, "the sweep runs its points in worker processes"
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(timeout=60) == 130
+    assert "terminated by SIGTERM" in p.stderr.read().decode()
+    for pid in workers:   # every worker ended with the sweep
+        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text()
+    statuses = {}
+    for f in out.glob("*/record.mcap"):
+        rd = open_record(f)
+        assert not rd.truncated
+        statuses[f.parent.name] = rd.status
+    assert "interrupted" in statuses.values()

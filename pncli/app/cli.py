@@ -232,6 +232,7 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
     from pncli.app.sweep import Grid, parse_grid_arg, resolve_name, run_sweep  # slow (numba): on use, so `pncli --help` is fast
     from pncli.app.sweep.grid import load_plan  # slow (numba): on use, so `pncli --help` is fast
     from pncli.app.sweep.run import check_sweep_out, validate_points  # slow (numba): on use, so `pncli --help` is fast
+    from pncli.experiments.signals import terminate_as_interrupt  # in the experiments package: on use, as above
     if experiment.endswith(".toml"):
         experiment, plan_grids = load_plan(experiment)
         grids = tuple(plan_grids) + tuple(grids)
@@ -251,9 +252,12 @@ def sweep(experiment, grids, scheduler, workers, out, seed, config, calibration,
     n = len(grid.points())
     bar = None if as_json or not sys.stderr.isatty() else _Progress(n, f"{'sweep ' + experiment:>18s}")
     try:
-        res = run_sweep(experiment, grid, out, scheduler=scheduler, workers=workers, seed=seed,
-                        config=config, progress=bar.update if bar else None, calibration=calibration, rig=rig,
-                        figures=figures)
+        # SIGTERM and SIGHUP as Ctrl-C: the points running stop as a run stops (vented, record
+        # finalised), the workers end with the sweep, exit 130
+        with terminate_as_interrupt():
+            res = run_sweep(experiment, grid, out, scheduler=scheduler, workers=workers, seed=seed,
+                            config=config, progress=bar.update if bar else None, calibration=calibration,
+                            rig=rig, figures=figures)
     finally:
         if bar:
             bar.close()

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +25,7 @@ from pncli.app.sweep.grid import Grid
 from pncli.app.sweep.pool import RunPool, warm_up
 from pncli.errors import PncliError
 from pncli.experiments.registry import get_experiment
+from pncli.experiments.signals import Terminated
 from pncli.experiments.runner import RunOptions, prepare_run, run_experiment
 from pncli.validate import atomic_write_text, check_output_dir, claim_new_dir, claim_run_dir
 
@@ -222,8 +225,8 @@ class PendingSweep:
                 fut.cancel()
         if self.own_pool is not None:   # a point still running is stopped as a run stops (vented, finalised)
             pool, self.own_pool = self.own_pool, None
-            if any(not f.done() for f in futures):
-                pool.interrupt()
+            if any(not f.done() for f in futures):   # the points' reason names the signal the sweep got
+                pool.interrupt(signal.SIGTERM if isinstance(sys.exc_info()[1], Terminated) else signal.SIGINT)
             pool.close()
         if self.client is not None:
             client, self.client = self.client, None
