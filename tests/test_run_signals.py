@@ -68,6 +68,19 @@ def test_sigkill_leaves_complete_chunks_that_recover_makes_whole(tmp_path):
     assert (seq == seq[0] + range(len(seq))).all()  # every message of the complete chunks, in order
 
 
+def _children(pid: int) -> list[str]:
+    """The process ids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[1] == str(pid):
+            out.append(stat.parent.name)
+    return out
+
+
 SWEEP = """
 import sys
 from pncli.app.cli import main
@@ -86,7 +99,7 @@ def test_sigterm_on_a_sweep_stops_its_points_and_its_workers(tmp_path):
         assert p.poll() is None, p.stderr.read().decode()[-500:]
         assert time.time() - t0 < 90, "no point started recording"
         time.sleep(0.05)
-    workers = subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True).stdout.split()
+    workers = _children(p.pid)
     assert workers, "the sweep runs its points in worker processes"
     p.send_signal(signal.SIGTERM)
     assert p.wait(timeout=60) == 130
