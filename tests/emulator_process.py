@@ -1,10 +1,44 @@
-"""``python -m pncli.emulator`` in its own process, for the serial tests (a real-time device must
-not share the GIL with the host under test)."""
+"""The emulator for the serial tests: in its own process (:class:`EmulatorProcess`, ``python -m
+pncli.emulator``: a real-time device must not share the GIL with the host under test) or on a
+thread of this one (:func:`serving`); and the short open-loop run they drive (:func:`run_open_loop`)."""
 
+import contextlib
 import json
 import signal
 import subprocess
 import sys
+
+from pncli.emulator import PtyTransport, TcpTransport
+from pncli.experiments.registry import get_experiment
+from pncli.experiments.runner import RunOptions, run_experiment
+
+#: a short open-loop run (1 s) that still moves the rods
+SHORT = {"duration_s": 1.0, "times_s": [0.0, 0.3], "duties": [0.0, 0.45]}
+
+
+@contextlib.contextmanager
+def serving(emulator_cls, device, mode="lockstep", plan=None, tcp=False, **kw):
+    """``emulator_cls(device, transport, ...)`` (the Python emulator or the firmware's) serving on
+    a pty (or TCP) in a thread of this process; stopped, its transport closed and its error
+    raised when the block ends."""
+    tr = TcpTransport() if tcp else PtyTransport()
+    emu = emulator_cls(device, tr, mode=mode, faults=plan, **kw).start()
+    try:
+        yield emu
+    finally:
+        emu.stop()
+        emu.join(2)
+        tr.close()
+        assert emu.error is None, emu.error
+
+
+def run_open_loop(emu, tmp_path, name="run", **over):
+    """:data:`SHORT` (with ``over``) over the serial backend against ``emu`` (a URL, an
+    :class:`EmulatorProcess` or an emulator of :func:`serving`)."""
+    url = emu if isinstance(emu, str) else emu.url if isinstance(emu, EmulatorProcess) else emu.transport.url
+    return run_experiment(get_experiment("open-loop"),
+                          RunOptions("open-loop", overrides=dict(SHORT, **over), backend="serial",
+                                     port=url, out=tmp_path / name, progress=False))
 
 
 class EmulatorProcess:

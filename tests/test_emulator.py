@@ -124,28 +124,8 @@ def test_watchdog_trips_three_ticks_after_last_command_and_needs_rearming(stop_a
     assert s.state == DeviceState.ARMED and s.faults == 0 and np.allclose(d.active, 0.25)
 
 
-def test_invalid_commands_are_rejected_and_flagged():
-    d = _device()
-    d.tick()
-    d.tick()  # k = 1
-    d.receive(Hello(1, 1, SCHEMA_HASH))
-    d.receive(Arm(2))
-    d.receive(Command(5, (100,) * 6))          # from the future
-    d.receive(Command(1, (10001,) * 6))        # duty above 1
-    (s,) = d.tick()
-    assert s.faults & FaultFlag.BAD_COMMAND and s.applied_seq == NO_SEQ
-    assert d.counters["commands_rejected"] == 2
-    d.receive(Command(2, (100,) * 6))
-    d.receive(Command(1, (200,) * 6))          # older than the newest accepted
-    (s,) = d.tick()
-    assert s.applied_seq == 2 and s.faults & FaultFlag.BAD_COMMAND
-    (s,) = d.tick()
-    assert s.faults == 0
-    dd = _device()
-    dd.tick()
-    dd.receive(Command(0, (100,) * 6))          # disarmed: ignored silently
-    (s,) = dd.tick()
-    assert s.faults == 0 and dd.counters["commands_ignored"] == 1
+# invalid commands (from the future, duty above 1, older than the newest, while disarmed): one
+# test for both implementations, tests/test_firmware.py::test_invalid_commands_are_rejected_and_flagged
 
 
 def test_corrupt_frames_are_flagged_in_next_sample():

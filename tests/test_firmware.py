@@ -15,10 +15,10 @@ import random
 import numpy as np
 import pytest
 
-from emulator_process import EmulatorProcess
+from emulator_process import EmulatorProcess, run_open_loop, serving
 from pncli.backends.serial import SerialBackend
 from pncli.backends.sim import SimBackend
-from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
+from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan
 from pncli.emulator import firmware_build as fb
 from pncli.experiments.registry import get_experiment
 from pncli.experiments.runner import RunOptions, run_experiment
@@ -35,7 +35,6 @@ from pncli.recorder import open_record
 
 RIG = load_rig()
 T = 0.01
-SHORT = {"duration_s": 1.0, "times_s": [0.0, 0.3], "duties": [0.0, 0.45]}
 
 needs_cc = pytest.mark.skipif(fb.find_cc() is None,
                               reason="no C compiler (looked for $CC, cc, gcc): the firmware-in-the-loop tests "
@@ -393,21 +392,8 @@ def fw_emulator(lib, mode="lockstep", plan=None, seed=7, tcp=False):
     dev = FirmwareDevice(RIG, seed=seed, lockstep=(mode == "lockstep"), library=lib,
                          protocol_version=plan.protocol_version if plan else None,
                          schema_hash=plan.schema_hash if plan else None)
-    tr = TcpTransport() if tcp else PtyTransport()
-    emu = FirmwareEmulator(dev, tr, mode=mode, faults=plan).start()
-    try:
+    with serving(FirmwareEmulator, dev, mode, plan, tcp) as emu:
         yield emu
-    finally:
-        emu.stop()
-        emu.join(2)
-        tr.close()
-        assert emu.error is None, emu.error
-
-
-def _open_loop(url, tmp_path, name="run", **over):
-    return run_experiment(get_experiment("open-loop"),
-                          RunOptions("open-loop", overrides=dict(SHORT, **over), backend="serial", port=url,
-                                     out=tmp_path / name, progress=False))
 
 
 def _events(summary):
@@ -449,25 +435,16 @@ def test_step_response_over_serial_against_the_firmware_equals_the_python_emulat
     out = {}
     for kind in ("python", "firmware"):
         if kind == "python":
-            dev = DeviceModel(RIG, seed=0, lockstep=True)
-            tr = PtyTransport()
-            emu = Emulator(dev, tr, mode="lockstep").start()
+            cls, dev = Emulator, DeviceModel(RIG, seed=0, lockstep=True)
         else:
             from pncli.emulator.firmware import FirmwareDevice
             from pncli.emulator.firmware_loop import FirmwareEmulator
-            dev = FirmwareDevice(RIG, seed=0, lockstep=True, library=fwlib)
-            tr = PtyTransport()
-            emu = FirmwareEmulator(dev, tr, mode="lockstep").start()
-        try:
+            cls, dev = FirmwareEmulator, FirmwareDevice(RIG, seed=0, lockstep=True, library=fwlib)
+        with serving(cls, dev) as emu:
             out[kind] = run_experiment(get_experiment("step-response"),
                                        RunOptions("step-response", overrides={"axes": ["z", "roll"]},
-                                                  backend="serial", port=tr.url, out=tmp_path / kind,
-                                                  progress=False))
-        finally:
-            emu.stop()
-            emu.join(2)
-            tr.close()
-        assert emu.error is None
+                                                  backend="serial", port=emu.transport.url,
+                                                  out=tmp_path / kind, progress=False))
     py, fw = out["python"], out["firmware"]
     assert fw["status"] == "completed" and fw["exit_code"] == 0, fw["reason"]
     assert [(c["name"], c["passed"]) for c in fw["checks"]] == [(c["name"], c["passed"]) for c in py["checks"]]
@@ -481,7 +458,7 @@ def test_step_response_over_serial_against_the_firmware_equals_the_python_emulat
 @pytest.mark.parametrize("drop", [{"ARM": 1}, {"ARM": 3}, {"STATUS": 1}])
 def test_lost_arm_or_status_with_the_firmware_is_retried_and_armed(tmp_path, fwlib, drop):
     with fw_emulator(fwlib, plan=FaultPlan(drop_first=drop)) as emu:
-        s = _open_loop(emu.transport.url, tmp_path)
+        s = run_open_loop(emu, tmp_path)
         assert emu.injector.counts() == {f"drop_{k.lower()}": v for k, v in drop.items()}
         assert emu.device.state == DeviceState.DISARMED
     assert s["status"] == "completed" and s["exit_code"] == 0
@@ -493,7 +470,7 @@ def test_lost_arm_or_status_with_the_firmware_is_retried_and_armed(tmp_path, fwl
 
 def test_reboot_of_the_firmware_mid_run_aborts_with_exit_3(tmp_path, fwlib):
     with fw_emulator(fwlib, plan=FaultPlan(events=(FaultEvent(40, "reboot"),))) as emu:
-        s = _open_loop(emu.transport.url, tmp_path)
+        s = run_open_loop(emu, tmp_path)
         assert emu.device.counters["reboots"] == 1
         assert emu.device.state == DeviceState.DISARMED
     assert s["status"] == "aborted" and s["exit_code"] == 3 and "rebooted" in s["reason"]
@@ -505,7 +482,7 @@ def test_reboot_of_the_firmware_mid_run_aborts_with_exit_3(tmp_path, fwlib):
                                   {"seed": 3, "rx_rates": {"drop_command": 0.02}}])
 def test_lockstep_retransmission_recovers_lost_frames_with_the_firmware(tmp_path, fwlib, plan):
     with fw_emulator(fwlib, plan=FaultPlan.from_dict(plan)) as emu:
-        s = _open_loop(emu.transport.url, tmp_path, duration_s=2.0)
+        s = run_open_loop(emu, tmp_path, duration_s=2.0)
         log = list(emu.injector.log)
         resent = emu.device.counters["samples_resent"]
     assert s["status"] == "completed", s["reason"]
@@ -589,7 +566,7 @@ def test_watchdog_trip_in_real_time_with_the_firmware_is_an_event_and_rearmed(tm
     emu = EmulatorProcess(tmp_path, firmware=True,
                           plan={"events": [{"tick": 150, "kind": "drop_commands", "ticks": 5}]})
     try:
-        s = _open_loop(emu.url, tmp_path, duration_s=3.0)
+        s = run_open_loop(emu, tmp_path, duration_s=3.0)
     finally:
         st = emu.stop()
     assert st["firmware"].endswith("libpnfw.so")

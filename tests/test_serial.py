@@ -16,11 +16,13 @@ import pytest
 import serial
 from click.testing import CliRunner
 
+from emulator_process import serving
+
 from pncli.app.cli_serial import calibrate_sensors
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend, load_calibration, open_serial_backend
 from pncli.backends.sim import SimBackend
-from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
+from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan
 from pncli.emulator.faults import DESTRUCTIVE
 from pncli.errors import PncliError
 from pncli.plant.params import load_rig
@@ -35,15 +37,8 @@ def emulator(mode="lockstep", plan=None, seed=7, tcp=False, record=False):
     dev = DeviceModel(RIG, seed=seed, lockstep=(mode == "lockstep"),
                       protocol_version=plan.protocol_version if plan else None,
                       schema_hash=plan.schema_hash if plan else None)
-    tr = TcpTransport() if tcp else PtyTransport()
-    emu = Emulator(dev, tr, mode=mode, faults=plan, record=record).start()
-    try:
+    with serving(Emulator, dev, mode, plan, tcp, record=record) as emu:
         yield emu
-    finally:
-        emu.stop()
-        emu.join(2)
-        tr.close()
-        assert emu.error is None, emu.error
 
 
 def _run(b, n, duties=0.3):

@@ -20,10 +20,10 @@ import time
 import numpy as np
 import pytest
 
-from emulator_process import EmulatorProcess
+from emulator_process import SHORT, EmulatorProcess, run_open_loop, serving
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend
-from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan, PtyTransport, TcpTransport
+from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan
 from pncli.errors import ConfigError, DeviceFault
 from pncli.experiments.registry import get_experiment
 from pncli.experiments.runner import RunOptions, run_experiment
@@ -35,29 +35,13 @@ from pncli.recorder import open_record
 
 RIG = load_rig()
 T = 0.01
-#: a short open-loop run (1 s) that still moves the rods
-SHORT = {"duration_s": 1.0, "times_s": [0.0, 0.3], "duties": [0.0, 0.45]}
 
 
 @contextlib.contextmanager
 def emulator(mode="lockstep", plan=None, seed=7, tcp=False, initial="vented"):
-    dev = DeviceModel(RIG, seed=seed, lockstep=(mode == "lockstep"), initial=initial)
-    tr = TcpTransport() if tcp else PtyTransport()
-    emu = Emulator(dev, tr, mode=mode, faults=plan).start()
-    try:
+    with serving(Emulator, DeviceModel(RIG, seed=seed, lockstep=(mode == "lockstep"), initial=initial),
+                 mode, plan, tcp) as emu:
         yield emu
-    finally:
-        emu.stop()
-        emu.join(2)
-        tr.close()
-        assert emu.error is None, emu.error
-
-
-def run_open_loop(emu, tmp_path, name="run", **over):
-    url = emu.url if isinstance(emu, EmulatorProcess) else emu.transport.url
-    return run_experiment(get_experiment("open-loop"),
-                          RunOptions("open-loop", overrides=dict(SHORT, **over), backend="serial",
-                                     port=url, out=tmp_path / name, progress=False))
 
 
 def set_backend_defaults(monkeypatch, **kw):
