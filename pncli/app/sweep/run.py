@@ -22,7 +22,7 @@ from pathlib import Path
 import pandas as pd
 
 from pncli.app.sweep.grid import Grid
-from pncli.app.sweep.pool import RunPool, warm_up
+from pncli.app.sweep.pool import RunPool
 from pncli.errors import PncliError
 from pncli.experiments.registry import get_experiment
 from pncli.experiments.signals import Terminated
@@ -103,13 +103,9 @@ class SweepResult:
     ran: int
 
 
-def _connect(scheduler: str | None, workers: int | None, warm: bool = False):
-    """A client of ``scheduler``, or of a local cluster of ``workers`` processes (and the cluster).
-
-    ``warm``: the local workers are forked from this process once it has compiled (or
-    loaded from numba's cache) the kernels a run uses (:func:`pncli.app.sweep.pool.warm_up`),
-    so that no worker spends its first point loading them, and none compiles them.
-    """
+def _connect(scheduler: str | None, workers: int | None):
+    """A client of ``scheduler``, or of a local cluster of ``workers`` processes (and the cluster;
+    ``pncli fit-rig``'s; a local sweep runs on :class:`~pncli.app.sweep.pool.RunPool` instead)."""
     from dask.distributed import Client, LocalCluster  # dask (~0.5 s): only when a cluster is used
     if scheduler:
         try:
@@ -118,13 +114,7 @@ def _connect(scheduler: str | None, workers: int | None, warm: bool = False):
             raise PncliError(f"cannot reach the Dask scheduler at {scheduler}: "
                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
     n = workers or os.cpu_count() or 1
-    if not warm:
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-        return Client(cluster), cluster
-    import dask  # only when a cluster is used
-    warm_up()
-    with dask.config.set({"distributed.worker.multiprocessing-method": "fork"}):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
     return Client(cluster), cluster
 
 
@@ -175,7 +165,7 @@ def start_sweep(experiment: str, grid: Grid, out: Path | None, scheduler: str | 
     client = cluster = own_pool = None
     if todo and pool is None:
         if scheduler:
-            client, cluster = _connect(scheduler, workers, warm=True)
+            client, cluster = _connect(scheduler, workers)
         else:   # on this machine: forked workers, no cluster to start
             pool = own_pool = RunPool(workers)
     try:
