@@ -71,6 +71,7 @@ class SimulatedRig:
         self.sensors = SensorModel(rig.sensors, np.random.default_rng(self.seed))
         self.finger: FingerContact | None = None
         self.link_force: Callable[[float], np.ndarray] | None = None
+        self._flink_memo: dict = {}   # t -> the link forces at t, of the function set now
         self._fing = np.zeros(10)
         self._zeros6 = np.zeros(6)   # the link forces without a link-force function (read only)
         self._aux_key = self._aux_val = None
@@ -149,6 +150,7 @@ class SimulatedRig:
         step, sensors and truth read the same instant).
         """
         self.link_force = func
+        self._flink_memo = {}
 
     def _push(self, t):
         return float(self.finger.push_N(t)) if self.finger is not None else 0.0
@@ -165,8 +167,6 @@ class SimulatedRig:
         f = self.link_force
         if f is None:
             return self._zeros6
-        if self.__dict__.get("_flink_of") is not f:
-            self._flink_of, self._flink_memo = f, {}
         memo = self._flink_memo
         v = memo.get(t)
         if v is None:
