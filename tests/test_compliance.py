@@ -1,6 +1,7 @@
 """Compliance display: the contact point and force from the servo alone, at several contact points."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -105,4 +106,19 @@ def test_bad_compliance_input(tmp_path, capsys, args, needle):
         main(["run", "compliance-display", *args, "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err
     assert e.value.code == 2 and needle in err and err.count("\n") == 1
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("experiment", ["compliance-display", "compliance-frequency"])
+def test_servo_lag_needs_three_axes(tmp_path, capsys, experiment):
+    from pncli.app.cli import main
+    from pncli.experiments.base import experiments_dir
+    text = (experiments_dir() / f"{experiment}.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(re.sub(r"(?m)^servo_lag_s = .*$", "servo_lag_s = [0.03, 0.03]", text))
+    with pytest.raises(SystemExit) as e:
+        main(["run", experiment, "--config", str(bad), "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1
+    assert "'parameters.servo_lag_s' needs 3 entries (x, y, z), got 2" in err
     assert not (tmp_path / "x").exists()

@@ -28,8 +28,8 @@ from pncli.errors import PncliError
 from pncli.estimation.calibration import resolve_calibration
 from pncli.estimation.link_force import Eq17Filter
 from pncli.experiments.base import Check, Experiment, LinkChecks
-from pncli.experiments.phases import (DisplayLawParams, lift_reference, require_identified_calibration, use_reference_model,
-                                     use_servo_compensation)
+from pncli.experiments.phases import (DisplayLawParams, lift_reference, use_servo_compensation,
+                                     validate_display_law)
 
 __all__ = ["ComplianceDisplay", "push_profile"]
 
@@ -98,8 +98,7 @@ class ComplianceDisplay(Experiment):
         p = self.p
         self._cal = resolve_calibration(ctx.calibration_path, ctx.geometry, ctx.cp)
         ctx.calibration = self._cal.to_dict()
-        use_reference_model(ctx, p.wn_rad_per_s, p.zeta, self.file.path)
-        require_identified_calibration(ctx, p.servo_compensation, self.file.path)
+        validate_display_law(ctx, p, self.file.path)
         if not (0.0 < p.beta_deg <= 90.0):
             raise PncliError(f"beta = {p.beta_deg:g} deg is off the shell: allowed 0 < beta <= 90 deg (upper hemisphere)")
         if not (p.kd_N_per_mm > 0 and math.isfinite(p.kd_N_per_mm)):

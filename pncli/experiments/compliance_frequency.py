@@ -22,8 +22,8 @@ from pncli.config.schema import param
 from pncli.errors import PncliError
 from pncli.estimation.calibration import resolve_calibration
 from pncli.experiments.base import Check, Experiment, LinkChecks
-from pncli.experiments.phases import (DisplayLawParams, lift_reference, require_identified_calibration, use_reference_model,
-                                     use_servo_compensation)
+from pncli.experiments.phases import (DisplayLawParams, lift_reference, use_servo_compensation,
+                                     validate_display_law)
 
 __all__ = ["ComplianceFrequency"]
 
@@ -67,8 +67,7 @@ class ComplianceFrequency(Experiment):
 
     def validate(self, ctx) -> None:
         p = self.p
-        use_reference_model(ctx, p.wn_rad_per_s, p.zeta, self.file.path)
-        require_identified_calibration(ctx, p.servo_compensation, self.file.path)
+        validate_display_law(ctx, p, self.file.path)
         ctx.calibration = resolve_calibration(ctx.calibration_path, ctx.geometry, ctx.cp).to_dict()
         for a in p.axes:
             if a not in _DIRS:

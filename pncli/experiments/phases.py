@@ -12,7 +12,7 @@ from pncli.config.schema import param
 from pncli.errors import PncliError
 
 __all__ = ["DisplayLawParams", "lift_reference", "require_identified_calibration", "use_reference_model",
-           "use_servo_compensation"]
+           "use_servo_compensation", "validate_display_law"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,16 @@ def require_identified_calibration(ctx, gamma: float, where) -> None:
         raise PncliError(f"{where}: servo_compensation = {gamma:g} needs an identified link impedance: pass "
                          "--calibration FILE (from `pncli identify --save`) or run a packaged --rig preset on the "
                          "simulator; or set servo_compensation = 0 (the paper's Eq. 11)")
+
+
+def validate_display_law(ctx, p: DisplayLawParams, where) -> None:
+    """The checks of :class:`DisplayLawParams` a compliance experiment makes before anything exists:
+    its Eq. 1 parameters (:func:`use_reference_model`), ``servo_lag_s`` on x, y, z, and an
+    identified impedance for ``γ > 0`` (:func:`require_identified_calibration`)."""
+    use_reference_model(ctx, p.wn_rad_per_s, p.zeta, where)
+    if len(p.servo_lag_s) != 3:
+        raise PncliError(f"{where}: 'parameters.servo_lag_s' needs 3 entries (x, y, z), got {len(p.servo_lag_s)}")
+    require_identified_calibration(ctx, p.servo_compensation, where)
 
 
 def use_servo_compensation(loop, ctx, gamma: float, T_f_s: float, K_imp_N_per_m: float, rho: float = 0.0,
