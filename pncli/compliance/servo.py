@@ -51,9 +51,15 @@ def servo_compliance_rate(K_imp_N_per_m: float, jtj_ii, wn_rad_per_s, zeta):
     return 2.0 * zeta / (K_imp_N_per_m * jtj_ii * wn_rad_per_s)
 
 
+def _filtered_rate_tf(gain: float, coeff_s, T_f_s: float) -> list:
+    """``gain c_i s / (1 + T_f s)`` per axis ``i``, as (num, den) in descending powers of s: the
+    form of both compensation terms (the derivative filtered by ``T_f``)."""
+    return [([gain * c, 0.0], [T_f_s, 1.0]) for c in np.asarray(coeff_s, float)]
+
+
 def compensation_tf(gamma: float, tau, T_f_s: float) -> list:
     """``γ C_s = γ τ_i s / (1 + T_f s)`` per axis, as (num, den) in descending powers of s."""
-    return [([gamma * t, 0.0], [T_f_s, 1.0]) for t in np.asarray(tau, float)]
+    return _filtered_rate_tf(gamma, tau, T_f_s)
 
 
 def reference_lag_s(wn_rad_per_s, zeta):
@@ -64,8 +70,7 @@ def reference_lag_s(wn_rad_per_s, zeta):
 def reference_lead_tf(rho: float, T_r_s, T_f_s: float, T_d_s=0.0) -> list:
     """``ρ C_r = ρ (T_r + T_d) s / (1 + T_f s)`` per axis, as (num, den): the lead on Eq. 11's
     ``K⁻¹ F_m`` (``T_d``: the servo's measured lag behind its reference model)."""
-    T = np.asarray(T_r_s, float) + np.asarray(T_d_s, float)
-    return [([rho * t, 0.0], [T_f_s, 1.0]) for t in T]
+    return _filtered_rate_tf(rho, np.asarray(T_r_s, float) + np.asarray(T_d_s, float), T_f_s)
 
 
 def tracking_lag_s(t_s, h, h_model, max_lag_s: float = 0.1, resolution_s: float = 5e-4) -> float:
