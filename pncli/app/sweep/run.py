@@ -208,11 +208,18 @@ class PendingSweep:
         self.futures: dict = {}
 
     def close(self) -> None:
-        """Cancel what has not run, close the sweep's own cluster, release the folder."""
+        """Cancel what has not run, stop the sweep's own workers, release the folder."""
         futures, self.futures = self.futures, {}
         for fut in futures:
             if not fut.done():
                 fut.cancel()
+        self._stop_workers(futures)
+        if self.lock is not None:
+            lock, self.lock = self.lock, None
+            lock.release()
+
+    def _stop_workers(self, futures=()) -> None:
+        """Close the worker pool or the cluster this sweep started (not a pool it was given)."""
         if self.own_pool is not None:   # a point still running is stopped as a run stops (vented, finalised)
             pool, self.own_pool = self.own_pool, None
             if any(not f.done() for f in futures):   # the points' reason names the signal the sweep got
@@ -224,9 +231,6 @@ class PendingSweep:
         if self.cluster is not None:
             cluster, self.cluster = self.cluster, None
             cluster.close()
-        if self.lock is not None:
-            lock, self.lock = self.lock, None
-            lock.release()
 
     def result(self) -> SweepResult:
         """Wait for every point; the table (Parquet), the sweep's figure, ``sweep.json``."""
@@ -248,12 +252,7 @@ class PendingSweep:
                     if self.progress:
                         self.progress(1)
             self.futures = {}
-            if self.client is not None:   # the cluster is not needed for the table
-                client, self.client = self.client, None
-                client.close()
-                if self.cluster is not None:
-                    cluster, self.cluster = self.cluster, None
-                    cluster.close()
+            self._stop_workers()   # the workers are not needed for the table
             return _gather(self.experiment, self.grid, self.out, self.points, self.todo, self.done, results)
         finally:
             self.close()
