@@ -8,19 +8,22 @@ import sys
 import time
 from pathlib import Path
 
+from emulator_process import long_open_loop
 from pncli.recorder import open_record, recover
 
 CHILD = """
 import sys
 from pncli.app.cli import main
-main(["run", "step-response", "--out", sys.argv[1], "--json"])
+main(["run", "open-loop", "--config", sys.argv[2], "--out", sys.argv[1], "--json"])
 """
 
 
 def start_run(out: Path):
+    """A long open-loop run (:func:`emulator_process.long_open_loop`): still ticking when signalled."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, "-c", CHILD, str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=env)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return subprocess.Popen([sys.executable, "-c", CHILD, str(out), long_open_loop(out.parent)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
 
 
 def wait_for_messages(path: Path, proc, min_bytes=300_000, timeout=60):
@@ -35,7 +38,7 @@ def wait_for_messages(path: Path, proc, min_bytes=300_000, timeout=60):
 
 
 def signal_mid_run(out: Path, sig) -> int:
-    """Start a step-response run, wait until its record holds data, send ``sig``; exit code."""
+    """Start a long run, wait until its record holds data, send ``sig``; exit code."""
     p = start_run(out)
     wait_for_messages(out / "record.mcap", p)
     p.send_signal(sig)

@@ -20,7 +20,7 @@ import time
 import numpy as np
 import pytest
 
-from emulator_process import SHORT, EmulatorProcess, run_open_loop, serving
+from emulator_process import SHORT, EmulatorProcess, long_open_loop, run_open_loop, serving
 from pncli.backends.base import LinkLost
 from pncli.backends.serial import SerialBackend
 from pncli.emulator import DeviceModel, Emulator, FaultEvent, FaultPlan
@@ -242,13 +242,13 @@ def test_lost_disarm_or_status_while_connecting_is_retried(drop):
 CHILD = """
 import sys
 from pncli.app.cli import main
-main(["run", "step-response", "--out", sys.argv[1], "--json", *sys.argv[2:]])
+main(["run", sys.argv[2], "--out", sys.argv[1], "--json", *sys.argv[3:]])
 """
 
 
-def _start(out, *args):
+def _start(out, experiment, *args):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, "-c", CHILD, str(out), *args], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-c", CHILD, str(out), experiment, *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, env=env)
 
 
@@ -267,7 +267,7 @@ def _wait_for_ticks(out, proc, min_bytes=200_000, timeout=90):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
 def test_sigterm_and_sighup_are_handled_like_ctrl_c(tmp_path, sig):
     out = tmp_path / "run"
-    p = _start(out)
+    p = _start(out, "open-loop", "--config", long_open_loop(tmp_path))   # still ticking when signalled
     _wait_for_ticks(out, p)
     p.send_signal(sig)
     assert p.wait(timeout=60) == 130
@@ -281,7 +281,7 @@ def test_sigterm_on_a_serial_run_disarms_the_device(tmp_path):
     emu = EmulatorProcess(tmp_path)
     try:
         out = tmp_path / "run"
-        p = _start(out, "--backend", "serial", "--port", emu.url, "--axis", "z")
+        p = _start(out, "step-response", "--backend", "serial", "--port", emu.url, "--axis", "z")
         # the record exists once the run has its signal handlers; the run then lasts 8 s
         _wait_for_ticks(out, p, min_bytes=0)
         time.sleep(1.0)
