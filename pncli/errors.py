@@ -8,7 +8,7 @@ check failed; 2 bad input or a device that cannot be reached (:class:`PncliError
 
 __all__ = ["PncliError", "ConfigError", "KinematicsError", "RunAborted", "SimulationDiverged",
            "RecordWriteFailed", "RunFault", "DeviceFault", "EXIT_OK", "EXIT_CHECK_FAILED", "EXIT_BAD_INPUT",
-           "EXIT_FAULT", "EXIT_INTERRUPTED", "exit_code_of"]
+           "EXIT_FAULT", "EXIT_INTERRUPTED", "exit_code_of", "interrupt_behind"]
 
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
@@ -66,3 +66,16 @@ def exit_code_of(summary: dict) -> int:
     if status == "interrupted":
         return EXIT_INTERRUPTED
     return EXIT_FAULT
+
+
+def interrupt_behind(exc: BaseException) -> KeyboardInterrupt | None:
+    """The Ctrl-C (or SIGTERM/SIGHUP) an exception stands for, or None.
+
+    A signal whose handler raises while a numba-compiled function is running (or the Python
+    helper it calls back) is pending when the function returns; CPython then raises
+    ``SystemError: ... returned a result with an exception set``, one per call level, with the
+    interrupt at the bottom of the chain of causes (seen once in ~15 interrupted runs).
+    """
+    while isinstance(exc, SystemError) and exc.__cause__ is not None:
+        exc = exc.__cause__
+    return exc if isinstance(exc, KeyboardInterrupt) else None

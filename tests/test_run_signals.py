@@ -115,3 +115,18 @@ def test_sigterm_on_a_sweep_stops_its_points_and_its_workers(tmp_path):
         assert not rd.truncated
         statuses[f.parent.name] = rd.status
     assert "interrupted" in statuses.values()
+
+
+def test_an_interrupt_behind_a_compiled_call_is_an_interrupt():
+    """Ctrl-C pending when a numba function returns arrives as SystemError(s) caused by it."""
+    from pncli.errors import interrupt_behind
+    ki = KeyboardInterrupt()
+    inner = SystemError("<function _numba_unpickle> returned a result with an exception set")
+    inner.__cause__ = ki
+    outer = SystemError("CPUDispatcher(<function aux_outputs>) returned a result with an exception set")
+    outer.__cause__ = inner
+    assert interrupt_behind(outer) is ki and interrupt_behind(inner) is ki
+    other = SystemError("a real bug")
+    other.__cause__ = ValueError("x")
+    assert interrupt_behind(other) is None and interrupt_behind(ValueError("x")) is None
+    assert interrupt_behind(SystemError("no cause")) is None

@@ -30,7 +30,7 @@ from pncli.backends.base import SAFE_DUTIES, LinkLost
 from pncli.backends.serial import open_serial_backend
 from pncli.backends.sim import SimBackend
 from pncli.control.position import PositionController
-from pncli.errors import PncliError, RunAborted, RunFault, exit_code_of
+from pncli.errors import PncliError, RunAborted, RunFault, exit_code_of, interrupt_behind
 from pncli.experiments.link import link_checks
 from pncli.experiments.prepare import (
     MAX_RUN_S, PreparedRun, RunContext, RunOptions, git_revision, new_run_dir, prepare_run,
@@ -226,7 +226,10 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
     except PncliError as exc:
         status, reason = "aborted", str(exc)
     except Exception as exc:  # a bug: still finalise the record, then re-raise
-        if rec.write_failure:   # the bug is a consequence of the failed write
+        interrupt = interrupt_behind(exc)
+        if interrupt is not None:       # the interrupt arrived as a compiled call returned
+            status, reason = "interrupted", interrupt_reason(interrupt)
+        elif rec.write_failure:   # the bug is a consequence of the failed write
             status, reason = "aborted", f"record write failed: {rec.write_failure}"
         else:
             rec.event(0.0, f"aborted: {type(exc).__name__}: {exc}")
