@@ -6,9 +6,13 @@ check failed; 2 bad input or a device that cannot be reached (:class:`PncliError
 :class:`RunFault`, :class:`DeviceFault`); 130 interrupted.
 """
 
+import contextlib
+import signal
+import threading
+
 __all__ = ["PncliError", "ConfigError", "KinematicsError", "RunAborted", "SimulationDiverged",
            "RecordWriteFailed", "RunFault", "DeviceFault", "EXIT_OK", "EXIT_CHECK_FAILED", "EXIT_BAD_INPUT",
-           "EXIT_FAULT", "EXIT_INTERRUPTED", "exit_code_of", "interrupt_behind"]
+           "EXIT_FAULT", "EXIT_INTERRUPTED", "exit_code_of", "interrupt_behind", "signals_deferred"]
 
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
@@ -79,3 +83,34 @@ def interrupt_behind(exc: BaseException) -> KeyboardInterrupt | None:
     while isinstance(exc, SystemError) and exc.__cause__ is not None:
         exc = exc.__cause__
     return exc if isinstance(exc, KeyboardInterrupt) else None
+
+
+#: Signals held back by :func:`signals_deferred` (a record finalised, a block of ticks recorded).
+_DEFERRED = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """Hold back Python-level SIGINT/SIGTERM handlers until the block is done.
+
+    Python runs signal handlers in the main thread only, between bytecodes; inside the
+    block a handler that just notes the signal replaces the installed one, which is
+    called once the block is over (so ``KeyboardInterrupt`` is raised after it).  In
+    other threads there is nothing to defer.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    old = {}
+    for sig in _DEFERRED:
+        handler = signal.getsignal(sig)
+        if callable(handler):
+            old[sig] = signal.signal(sig, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(caught):
+            old[sig](sig, None)

@@ -39,7 +39,7 @@ from pncli.kinematics import _kernels as K
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.samples import SensorSample
 
-__all__ = ["PositionController", "ControlOutput", "DISCRETISATION"]
+__all__ = ["PositionController", "ControlOutput", "DISCRETISATION", "fk_failed"]
 
 #: The discretisation of each block (docs/control.md).
 DISCRETISATION = {
@@ -50,6 +50,12 @@ DISCRETISATION = {
     "C2": "bilinear",
     "C_s": "bilinear",   # the display's servo-compliance compensation (pncli.compliance.servo)
 }
+
+
+def fk_failed(t_s: float, residual_m: float, iterations: int) -> KinematicsError:
+    """The error of a sample whose rods the forward kinematics could not solve."""
+    return KinematicsError(f"forward kinematics did not converge at t = {t_s:.3f} s "
+                           f"(residual {residual_m:.3g} m after {iterations} iterations)")
 
 
 @dataclass
@@ -219,8 +225,7 @@ class PositionController:
                                                 np.ascontiguousarray(sample.pressure_Pa, dtype=float),
                                                 np.ascontiguousarray(h_d_wanted, dtype=float), out)
         if not ok:
-            raise KinematicsError(f"forward kinematics did not converge at t = {sample.t_s:.3f} s "
-                                  f"(residual {res:.3g} m after {it} iterations)")
+            raise fk_failed(sample.t_s, res, it)
         return ControlOutput(duties=out[CK.OUT_DUTY], h=out[CK.OUT_H], h_d=out[CK.OUT_H_D],
                              h_model=out[CK.OUT_H_MODEL], sl_d_m_per_s=out[CK.OUT_SL_D], sl_m_per_s=out[CK.OUT_SL],
                              p_cmd_Pa=out[CK.OUT_P_CMD], dob_N=out[CK.OUT_DOB], fk_iterations=int(it),
@@ -233,8 +238,7 @@ class PositionController:
         h, it, res, ok = K.fk_newton(l + self.geo.L0, self.h, self.geo.base, self.geo.plat,
                                      cp.fk_tolerance_m, cp.fk_max_iterations)
         if not ok:
-            raise KinematicsError(f"forward kinematics did not converge at t = {sample.t_s:.3f} s "
-                                  f"(residual {res:.3g} m after {it} iterations)")
+            raise fk_failed(sample.t_s, res, it)
         self.h = h
         h_d = self.clamp_to_stroke(h_d_wanted)
         n_w = float(np.linalg.norm(h_d_wanted))

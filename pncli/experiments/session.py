@@ -24,8 +24,10 @@ import numpy as np
 
 from pncli.backends.base import Backend
 from pncli.compliance.loop import ComplianceLoop, LoopOutput
+from pncli.control import kernels as CK
 from pncli.control.position import PositionController
-from pncli.errors import RecordWriteFailed, RunAborted
+from pncli.errors import RecordWriteFailed, RunAborted, signals_deferred
+from pncli.experiments.sim_block import NON_FINITE_READING, OK, OUTSIDE_STROKE, BlockOutput, SimBlockRunner
 from pncli.samples import SensorSample
 
 __all__ = ["Session"]
@@ -50,6 +52,28 @@ _TICK = (("/controller", ("h_ref", *_CONTROLLER)), ("/tf", ("h",)), ("/sensors",
 _controller_values, _sensor_values = attrgetter(*_CONTROLLER), attrgetter(*_SENSORS)
 _command_values = attrgetter(*_COMMAND)
 _truth_pose, _truth_legs, _truth_external = (itemgetter(*names) for names in _TRUTH.values())
+#: Ticks of a compiled block (:meth:`Session._run_blocks`): 1.28 s of device time, some 10 ms of wall time.
+BLOCK_TICKS = 128
+_GUARDS = {NON_FINITE_READING: "non-finite sensor reading", OUTSIDE_STROKE: "rod reading outside the stroke"}
+
+
+def _guard_error(status: int, t_s: float) -> RunAborted:
+    """The session's stop for a sample its guards refuse (``status``, :mod:`pncli.experiments.sim_block`)."""
+    return RunAborted(f"{_GUARDS[status]} at t = {t_s:.2f} s: valves vented")
+
+
+def _block_values(out: BlockOutput, h_ref: np.ndarray) -> tuple:
+    """The values of a block's ticks for the block writer, in :data:`_TICK`'s order and names."""
+    c, tr, n = out.controller, out.truth, out.ticks
+    h = c[:, CK.OUT_H]
+    return ((h_ref, c[:, CK.OUT_H_D], c[:, CK.OUT_H_MODEL], h, c[:, CK.OUT_SL_D], c[:, CK.OUT_P_CMD],
+             c[:, CK.OUT_DOB], out.fk[:, 0].astype(np.int64), out.fk[:, 1]),
+            (h,),
+            (out.seq, out.rod_m, out.pressure_Pa, out.force_N, np.zeros(n, dtype=np.int64), out.applied_seq),
+            (out.seq, out.duties, np.ones(n, dtype=np.bool_)),
+            (tr[:, 0], tr[:, 1]),
+            tuple(tr[:, i] for i in range(2, 10)),
+            (out.finger_force_N, out.contact_point_m, out.link_force_N))
 
 
 def warm_up_controller(controller: PositionController) -> None:
@@ -93,6 +117,8 @@ class Session:
         self.viewer = viewer
         self.wall_control_s = 0.0
         self._log = recorder.tick_writer(_TICK)
+        self._log_block = getattr(self._log, "block", None)   # the same ticks, a block at a time
+        self._block_runner: SimBlockRunner | None = None
 
     @property
     def t_s(self) -> float:
@@ -139,13 +165,20 @@ class Session:
         None: position control, ``H_d = H_r``.
         """
         lo_m, hi_m = -self.stroke_guard_m, self.stroke_m + self.stroke_guard_m
+        if self.sample is None:
+            self.first()
+        end = self.sample.seq + int(n_ticks)
+        blocks = self._blocks(loop)
         for s in self._ticks(n_ticks):
+            if blocks is not None and self.ctl._started:
+                self._run_blocks(blocks, end, ref)
+                return
             t = s.t_s - self.t0_s
             rod = np.asarray(s.rod_m).tolist()   # 12 floats: Python's own checks are the cheapest
             if not all(map(math.isfinite, rod + np.asarray(s.pressure_Pa).tolist())):
-                raise RunAborted(f"non-finite sensor reading at t = {t:.2f} s: valves vented")
+                raise _guard_error(NON_FINITE_READING, t)
             if min(rod) < lo_m or max(rod) > hi_m:
-                raise RunAborted(f"rod reading outside the stroke at t = {t:.2f} s: valves vented")
+                raise _guard_error(OUTSIDE_STROKE, t)
             c0 = time.perf_counter()
             h_ref = ref(t)
             if loop is None:
@@ -166,6 +199,49 @@ class Session:
             if loop is not None:
                 loop.check(t, s, out)   # the display's stroke guard, once the tick is recorded
             self._advance()
+
+    def _blocks(self, loop):
+        """The compiled runner of whole blocks of ticks (:mod:`pncli.experiments.sim_block`), when it
+        can stand for this run's ticks: the simulator, position control, no live view, a
+        recorder that takes blocks; else None."""
+        if self._log_block is None or not SimBlockRunner.applies(self.backend, self.ctl, loop, self.viewer):
+            return None
+        if self._block_runner is None:
+            self._block_runner = SimBlockRunner(self.backend, self.ctl,
+                                                (-self.stroke_guard_m, self.stroke_m + self.stroke_guard_m))
+        return self._block_runner
+
+    def _run_blocks(self, runner: SimBlockRunner, end: int, ref) -> None:
+        """The ticks up to device tick ``end`` as compiled blocks (:func:`~pncli.experiments.sim_block.sim_block`):
+        the same ticks, records, checks and errors as :meth:`run`'s loop, a block at a time
+        (a block ends at a batch of the record, at the sensor model's noise block or at ``end``)."""
+        T, t0 = self.backend.period_s, self.t0_s
+        while self.sample.seq < end:
+            s = self.sample
+            n = min(end - s.seq, runner.capacity(), BLOCK_TICKS)
+            t = [(s.seq + j) * T - t0 for j in range(n)]   # the instants of the samples (s.t_s - t0_s)
+            h_ref = np.array([ref(tj) for tj in t], dtype=float).reshape(n, 6)
+            c0 = time.perf_counter()
+            with signals_deferred():   # a block is recorded whole, even when interrupted
+                out, self.sample = runner.run(s, h_ref)
+                self.wall_control_s += time.perf_counter() - c0
+                done = out.ticks
+                if done:
+                    self._log_block(np.array(t[:done]), *_block_values(out, h_ref[:done]))
+            self.exchanges += done
+            if self.progress is not None and done:
+                self.progress(done)
+            if out.status in (NON_FINITE_READING, OUTSIDE_STROKE):
+                raise _guard_error(out.status, self.sample.t_s - t0)
+            if out.status != OK:
+                raise runner.error(out, self.sample)
+            self._advance_block()
+
+    def _advance_block(self) -> None:
+        """:meth:`_advance` after a block (its samples were read by the block)."""
+        if self.rec.write_failure is not None:
+            raise RecordWriteFailed(f"record write failed at t = {self.t_s:.2f} s: {self.rec.write_failure}")
+        self.write_events()
 
     def _compliance_tick(self, loop: ComplianceLoop, s: SensorSample, t: float, h_ref: np.ndarray):
         """One tick of Fig. 6, top to bottom: Eq. 11 -> the Fig. 3 controller -> the device -> the estimate.

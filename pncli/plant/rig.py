@@ -22,7 +22,11 @@ from pncli.plant.params import RigParams
 from pncli.plant.sensors import SensorModel
 from pncli.plant.truth import truth_rows
 
-__all__ = ["SimulatedRig", "FingerContact", "shell_normal", "warm_up"]
+__all__ = ["SimulatedRig", "FingerContact", "shell_normal", "warm_up", "diverged", "INTEGRATOR_GAVE_UP"]
+
+
+#: What the integrator says when it gives up (:func:`pncli.plant.integrator.dp54_period`'s error).
+INTEGRATOR_GAVE_UP = "plant integrator: step size underflow"
 
 
 def shell_normal(alpha_rad: float, beta_rad: float) -> np.ndarray:
@@ -198,16 +202,13 @@ class SimulatedRig:
                 self._fing, self.rig.integrator.max_step_s, core.ATOL, self._open_time, d, flows_in,
                 flows_out, stats)
         except RuntimeError as exc:   # the integrator gave up (NaN or a blow-up): not a bug to show
-            raise SimulationDiverged(f"the simulated rig diverged at t = {t0:.3f} s ({exc}): stopped for "
-                                     "safety, valves vented") from None
+            raise diverged(t0, str(exc)) from None
         self._flows_in = flows_in
         self._flows_out = flows_out
         self._last_duties = d
         self.k += 1
         if not np.isfinite(self.x).all():
-            bad = [i for i in range(self.x.size) if not np.isfinite(self.x[i])]
-            raise SimulationDiverged(f"the simulated rig diverged at t = {self.t_s:.3f} s (state entries "
-                                     f"{bad[:6]} not finite): stopped for safety, valves vented")
+            raise diverged(self.t_s, f"state entries {np.flatnonzero(~np.isfinite(self.x))[:6].tolist()} not finite")
 
     def _aux(self):
         """:func:`core.aux_outputs` now, evaluated once per state: :meth:`measure` and :meth:`truth`
@@ -252,6 +253,12 @@ class SimulatedRig:
             "contact_point_m": cp.copy() if self.finger is not None else np.zeros(3),
             "link_force_N": self._flink(self.t_s),
         }
+
+
+def diverged(t_s: float, why: str) -> SimulationDiverged:
+    """The error of a period the plant could not integrate (``why``), at device time ``t_s``."""
+    return SimulationDiverged(f"the simulated rig diverged at t = {t_s:.3f} s ({why}): stopped for safety, "
+                              "valves vented")
 
 
 def warm_up(rig: RigParams) -> None:

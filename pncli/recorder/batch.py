@@ -31,7 +31,7 @@ from pncli.recorder.mcapfile import frame_message
 from pncli.recorder.wire import T_MAX_S, FlatCodec, PoseCodec, _bad_time
 from pncli.recorder.wire_tick import TIME_CHECK_LINES
 
-__all__ = ["BATCH_TICKS", "TickBatch", "batch_parts", "batch_writer"]
+__all__ = ["BATCH_TICKS", "TickBatch", "batch_parts", "batch_writer", "block_writer"]
 
 #: Ticks buffered before they are encoded and written (1.28 s at 100 Hz; a record's
 #: chunk holds some 250 ticks).
@@ -288,3 +288,93 @@ def batch_writer(parts, encoders, batch: TickBatch, origin_ns: int, switch, drai
     write.source = "\n".join(lines) + "\n"
     write.fast = fast
     return write
+
+
+def _block_columns(encoders, values, n: int):
+    """A block's values as the batch holds them: ``(F (n, width), S (n, 1 + scalars))`` less the
+    time column, or None when one is not of the usual kinds (see :func:`block_writer`)."""
+    arrays, scalars = [], []
+    for enc, v in zip(encoders, values):
+        if v is None:
+            continue
+        if len(v) != len(enc.names):
+            return None
+        got = dict(zip(enc.names, v))
+        for nm, length in zip(enc.array_names, enc.array_lengths):
+            a = np.asarray(got[nm])
+            if a.shape != (n, length) or a.dtype.kind not in "fiu":
+                return None
+            arrays.append(a)
+        for nm, kind in zip(enc.scalar_names, enc.kinds):
+            a = np.asarray(got[nm])
+            if a.shape != (n,):
+                return None
+            if kind == "double":
+                ok = a.dtype == _F8
+            elif kind == "bool":
+                ok = a.dtype == np.bool_
+            elif kind == "int64":
+                ok = a.dtype.kind in "iu" and bool(((a > -_M53) & (a < _M53)).all())
+            else:
+                ok = a.dtype.kind in "iu" and bool(((a >= 0) & (a < _M32)).all())
+            if not ok:
+                return None
+            scalars.append(a)
+    F = np.concatenate(arrays, axis=1).astype(_F8, copy=False) if arrays else np.empty((n, 0))
+    return F, scalars
+
+
+def block_writer(parts, encoders, batch: TickBatch, switch, drain, cap: list, active: list, tick_write, put):
+    """Generate ``write_block(t_s, *values, extras=())``: ``len(t_s)`` ticks of the tick writer
+    ``tick_write`` (:func:`batch_writer`) in one call, into the same ``batch``.
+
+    Each value is None (the topic absent in every tick of the block) or the tuple of its
+    fields' values over the block: arrays ``(n, length)``, scalars ``(n,)``.  ``extras``
+    are ``(j, topic, log time ns, data)``: a message logged after tick ``j`` (``put(topic,
+    ns, data)`` on the per-tick path).  The batch is filled and drained exactly as ``n``
+    calls of ``tick_write`` would fill and drain it, so the record is the same; a block
+    with a time out of range or a value not of the usual kinds (:func:`batch_writer`) is
+    written tick by tick by ``tick_write``, which checks it and names what is wrong.
+    """
+
+    def per_tick(t, values, extras):
+        later = sorted(extras, key=lambda e: e[0])
+        for j, tj in enumerate(t.tolist()):
+            tick_write(tj, *(None if v is None else tuple(f[j] for f in v) for v in values))
+            while later and later[0][0] == j:
+                _, topic, ns, data = later.pop(0)
+                put(topic, ns, data)
+
+    def write_block(t_s, *values, extras=()):
+        t = np.asarray(t_s, dtype=float).reshape(-1)
+        n = len(t)
+        if not n:
+            return
+        cols = _block_columns(encoders, values, n) if bool(((t >= 0.0) & (t < T_MAX_S)).all()) else None
+        if cols is None:
+            return per_tick(t, values, extras)
+        F, scalars = cols
+        S = np.column_stack([t, *scalars]).tolist() if scalars else t.reshape(n, 1).tolist()
+        if active[0] is not batch:
+            switch()
+        pattern = tuple(v is not None for v in values)
+        width = F.shape[1]
+        later = sorted(extras, key=lambda e: e[0])
+        i = 0
+        while i < n:
+            if batch.rows and pattern != batch.pattern:
+                drain()
+            k = len(batch.rows)
+            m = min(n - i, cap[0] - k)
+            batch.F[k:k + m, :width] = F[i:i + m]
+            if not k:
+                batch.pattern = pattern
+            batch.rows.extend(S[i:i + m])
+            while later and later[0][0] < i + m:
+                j, topic, ns, data = later.pop(0)
+                batch.extras.append((k + j - i + 1, topic, ns, data))
+            i += m
+            if len(batch.rows) >= cap[0]:
+                drain()
+
+    return write_block

@@ -47,7 +47,8 @@ from pncli.recorder import wire
 from pncli.recorder.mcapfile import McapFile, frame_message
 from pncli.recorder.scene import geometry_from_metadata
 from pncli.recorder.schemas import topic_type
-from pncli.recorder.writer_file import _WATCH, _RecordFile, _signals_deferred
+from pncli.errors import signals_deferred as _signals_deferred
+from pncli.recorder.writer_file import _WATCH, _RecordFile
 from pncli.recorder.writer_log import CODECS, MessageLog
 
 __all__ = ["Recorder", "STATUSES", "RECORD_FORMAT", "DEFAULT_CHUNK_SIZE"]

@@ -6,49 +6,14 @@ Helpers of :class:`pncli.recorder.writer.Recorder` (docs/record.md, crash safety
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 import re
-import signal
-import threading
 import weakref
 from pathlib import Path
 
 
-
 __all__ = []
-
-#: Signals held back while the record is finalised (flush, summary, footer).
-_DEFERRED = (signal.SIGINT, signal.SIGTERM)
-
-
-@contextlib.contextmanager
-def _signals_deferred():
-    """Hold back Python-level SIGINT/SIGTERM handlers until the block is done.
-
-    Python runs signal handlers in the main thread only, between bytecodes; inside the
-    block a handler that just notes the signal replaces the installed one, which is
-    called once the block is over (so ``KeyboardInterrupt`` is raised after it).  In
-    other threads there is nothing to defer.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    old = {}
-    for sig in _DEFERRED:
-        handler = signal.getsignal(sig)
-        if callable(handler):
-            old[sig] = signal.signal(sig, lambda signum, frame: caught.append(signum))
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-        for sig in dict.fromkeys(caught):
-            old[sig](sig, None)
-
 
 class _WriteFailureWatch(logging.Handler):
     """Notes a failed write of the MCAP writer on every live :class:`Recorder`.

@@ -22,7 +22,7 @@ from pncli.recorder import fox_scene
 from pncli.recorder import wire, wire_tick
 from pncli.recorder.schemas import TYPES, topic_type
 from pncli.recorder.topics import array_length
-from pncli.recorder.writer_file import _signals_deferred
+from pncli.errors import signals_deferred as _signals_deferred
 
 __all__ = ["MessageLog", "CODECS"]
 
@@ -126,8 +126,11 @@ class MessageLog:
             self._drain()
             return direct(t_s, *values)
 
-        return _batch.batch_writer(parts, encoders, b, self._origin_ns, switch, self._drain, slow,
-                                   self._batch_ticks, active)
+        write = _batch.batch_writer(parts, encoders, b, self._origin_ns, switch, self._drain, slow,
+                                    self._batch_ticks, active)
+        write.block = _batch.block_writer(parts, encoders, b, switch, self._drain, self._batch_ticks, active, write,
+                                          self._put)
+        return write
 
     def _drain(self) -> None:
         """Encode and write the ticks buffered (and what was logged between them), in order."""
@@ -162,21 +165,41 @@ class MessageLog:
         put, last, ndarray = self._put, self._legs_last, np.ndarray
         tol_m, tol_rad = self._legs_tolerance
 
+        def legs_at(t_s, h):
+            """``(ns, data)`` of ``/legs`` for the pose ``h`` at ``t_s``, or None (not due, or not moved)."""
+            if t_s < nxt[0]:
+                return None
+            nxt[0] = t_s + period - 1e-9
+            x, y, z, a, b, c = h.tolist() if h.__class__ is ndarray else np.asarray(h, float).reshape(6).tolist()
+            p = last[0]
+            if p is not None and (abs(x - p[0]) < tol_m and abs(y - p[1]) < tol_m and abs(z - p[2]) < tol_m
+                                  and abs(a - p[3]) < tol_rad and abs(b - p[4]) < tol_rad
+                                  and abs(c - p[5]) < tol_rad):
+                return None  # not moved: the legs drawn last are still right
+            last[0] = (x, y, z, a, b, c)
+            ns = origin + round(t_s * 1e9)
+            return ns, encode(ns, h)
+
         def write_with_legs(t_s, *values):
             write(t_s, *values)
-            if t_s >= nxt[0] and values[i] is not None:
-                nxt[0] = t_s + period - 1e-9
-                h = values[i][0]
-                x, y, z, a, b, c = h.tolist() if h.__class__ is ndarray else np.asarray(h, float).reshape(6).tolist()
-                p = last[0]
-                if p is not None and (abs(x - p[0]) < tol_m and abs(y - p[1]) < tol_m and abs(z - p[2]) < tol_m
-                                      and abs(a - p[3]) < tol_rad and abs(b - p[4]) < tol_rad
-                                      and abs(c - p[5]) < tol_rad):
-                    return  # not moved: the legs drawn last are still right
-                last[0] = (x, y, z, a, b, c)
-                ns = origin + round(t_s * 1e9)
-                put("/legs", ns, encode(ns, h))
+            if values[i] is not None:
+                got = legs_at(t_s, values[i][0])
+                if got is not None:
+                    put("/legs", *got)
+
+        def block_with_legs(t_s, *values, extras=()):
+            """``write.block`` with the ``/legs`` messages of the block's ticks among its extras."""
+            legs = []
+            if values[i] is not None:
+                for j, (tj, h) in enumerate(zip(np.asarray(t_s, float).tolist(), values[i][0])):
+                    got = legs_at(tj, h)
+                    if got is not None:
+                        legs.append((j, "/legs", *got))
+            write.block(t_s, *values, extras=[*extras, *legs])
+
         write_with_legs.__doc__ = write.__doc__
+        if getattr(write, "block", None) is not None:   # the same /legs a block at a time
+            write_with_legs.block = block_with_legs
         return write_with_legs
 
     def log(self, topic: str, t_s: float, **fields) -> None:
