@@ -255,7 +255,11 @@ def measure_run(experiment: str) -> dict:
         return call
 
     def timed_tick_writer(self, messages, _make=timed(writer.Recorder.tick_writer)):
-        return timed(_make(self, messages))  # making the writer and every call of it
+        write = _make(self, messages)
+        timed_write = timed(write)  # making the writer and every call of it
+        if getattr(write, "block", None) is not None:   # and of its block writer (the simulator's blocks)
+            timed_write.block = timed(write.block)
+        return timed_write
 
     originals = {}
     for name in ("__init__", "log", "log_pose", "log_contact", "event", "flush", "finish",

@@ -227,22 +227,35 @@ def test_experiment_files_are_package_data_one_copy():
     assert '"data/**/*.toml"' in text
 
 
-def test_diverging_run_aborts_exit_3_with_reason(tmp_path, capsys, monkeypatch):
-    """A NaN in the simulator's state mid-run: a safety abort with a reason, not a LinAlgError."""
+@pytest.mark.parametrize("blocks", [False, True])
+def test_diverging_run_aborts_exit_3_with_reason(tmp_path, capsys, monkeypatch, blocks):
+    """A NaN in the simulator's state mid-run: a safety abort with a reason, not a LinAlgError;
+    tick by tick (at tick 200) and in the compiled blocks (the block from tick 129)."""
+    from pncli.experiments.sim_block import SimBlockRunner
     from pncli.plant.rig import SimulatedRig
-    orig = SimulatedRig.step
+    if blocks:
+        orig_run = SimBlockRunner.run
 
-    def step(self, duties):
-        if self.k == 200:
-            self.x[14] = np.nan
-        return orig(self, duties)
-    monkeypatch.setattr(SimulatedRig, "step", step)
+        def run(self, sample, h_ref):
+            if self.rig.k >= 129:
+                self.rig.x[14] = np.nan
+            return orig_run(self, sample, h_ref)
+        monkeypatch.setattr(SimBlockRunner, "run", run)
+    else:
+        monkeypatch.setattr(SimBlockRunner, "applies", staticmethod(lambda *a: False))
+        orig = SimulatedRig.step
+
+        def step(self, duties):
+            if self.k == 200:
+                self.x[14] = np.nan
+            return orig(self, duties)
+        monkeypatch.setattr(SimulatedRig, "step", step)
     monkeypatch.chdir(tmp_path)
     code, out, err = _run_main(["run", "step-response", "--axis", "z", "--json", "--out", "d"], capsys)
     assert code == 3, err
     assert err.count("error:") == 1 and "diverged" in err and "Traceback" not in err
     s = json.loads((tmp_path / "d" / "summary.json").read_text())
-    assert s["status"] == "aborted" and "diverged at t = 2.0" in s["reason"]
+    assert s["status"] == "aborted" and f"diverged at t = {1.29 if blocks else 2.0}" in s["reason"]
     from pncli.recorder import open_record
     rd = open_record(tmp_path / "d" / "record.mcap")
     assert not rd.truncated and rd.status == "aborted"
