@@ -53,7 +53,7 @@ _controller_values, _sensor_values = attrgetter(*_CONTROLLER), attrgetter(*_SENS
 _command_values = attrgetter(*_COMMAND)
 _truth_pose, _truth_legs, _truth_external = (itemgetter(*names) for names in _TRUTH.values())
 #: Ticks of a compiled block (:meth:`Session._run_blocks`): 1.28 s of device time, some 10 ms of wall time.
-BLOCK_TICKS = 128
+BLOCK_TICKS = 512
 _GUARDS = {NON_FINITE_READING: "non-finite sensor reading", OUTSIDE_STROKE: "rod reading outside the stroke"}
 
 

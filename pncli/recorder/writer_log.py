@@ -191,10 +191,14 @@ class MessageLog:
             """``write.block`` with the ``/legs`` messages of the block's ticks among its extras."""
             legs = []
             if values[i] is not None:
-                for j, (tj, h) in enumerate(zip(np.asarray(t_s, float).tolist(), values[i][0])):
-                    got = legs_at(tj, h)
+                t = np.asarray(t_s, float)
+                hs = values[i][0]
+                j = int(np.searchsorted(t, nxt[0]))   # the ticks between are not due (times increase)
+                while j < len(t):
+                    got = legs_at(float(t[j]), hs[j])
                     if got is not None:
                         legs.append((j, "/legs", *got))
+                    j = max(j + 1, int(np.searchsorted(t, nxt[0])))
             write.block(t_s, *values, extras=[*extras, *legs])
 
         write_with_legs.__doc__ = write.__doc__
