@@ -230,14 +230,15 @@ def test_experiment_files_are_package_data_one_copy():
 @pytest.mark.parametrize("blocks", [False, True])
 def test_diverging_run_aborts_exit_3_with_reason(tmp_path, capsys, monkeypatch, blocks):
     """A NaN in the simulator's state mid-run: a safety abort with a reason, not a LinAlgError;
-    tick by tick (at tick 200) and in the compiled blocks (the block from tick 129)."""
+    tick by tick (at tick 200) and in the compiled blocks (the block that starts after tick 100)."""
+    from pncli.experiments.session import BLOCK_TICKS
     from pncli.experiments.sim_block import SimBlockRunner
     from pncli.plant.rig import SimulatedRig
     if blocks:
         orig_run = SimBlockRunner.run
 
         def run(self, sample, h_ref):
-            if self.rig.k >= 129:
+            if self.rig.k >= 100:
                 self.rig.x[14] = np.nan
             return orig_run(self, sample, h_ref)
         monkeypatch.setattr(SimBlockRunner, "run", run)
@@ -255,7 +256,7 @@ def test_diverging_run_aborts_exit_3_with_reason(tmp_path, capsys, monkeypatch, 
     assert code == 3, err
     assert err.count("error:") == 1 and "diverged" in err and "Traceback" not in err
     s = json.loads((tmp_path / "d" / "summary.json").read_text())
-    assert s["status"] == "aborted" and f"diverged at t = {1.29 if blocks else 2.0}" in s["reason"]
+    assert s["status"] == "aborted" and f"diverged at t = {(1 + BLOCK_TICKS) * 0.01 if blocks else 2.0:.2f}" in s["reason"]
     from pncli.recorder import open_record
     rd = open_record(tmp_path / "d" / "record.mcap")
     assert not rd.truncated and rd.status == "aborted"

@@ -6,6 +6,10 @@ sample, steps the controller, sends the duties, and records sensors, command,
 controller internals and, on the simulator, the ground truth on its own topics, all in
 one recorder call (the session's :meth:`~pncli.recorder.Recorder.tick_writer`).
 
+On the simulator, position control runs as compiled blocks of :data:`BLOCK_TICKS` ticks
+(:mod:`pncli.experiments.sim_block`, :meth:`Session._run_blocks`): the same ticks, records,
+checks and errors, with no Python per tick but the reference ``ref(t)``.
+
 ``session.run(n, ref, loop)`` steps the compliance block of Fig. 6
 (:class:`~pncli.compliance.loop.ComplianceLoop`: the force estimator, K(β), Eq. 11)
 around the controller, in :meth:`Session._compliance_tick`, and records its estimate on
@@ -52,8 +56,8 @@ _TICK = (("/controller", ("h_ref", *_CONTROLLER)), ("/tf", ("h",)), ("/sensors",
 _controller_values, _sensor_values = attrgetter(*_CONTROLLER), attrgetter(*_SENSORS)
 _command_values = attrgetter(*_COMMAND)
 _truth_pose, _truth_legs, _truth_external = (itemgetter(*names) for names in _TRUTH.values())
-#: Ticks of a compiled block (:meth:`Session._run_blocks`): 1.28 s of device time, some 10 ms of wall time.
-BLOCK_TICKS = 512
+#: Ticks of a compiled block (:meth:`Session._run_blocks`): a record's batch, 1.28 s of device time, some 10 ms of wall time.
+BLOCK_TICKS = 128
 _GUARDS = {NON_FINITE_READING: "non-finite sensor reading", OUTSIDE_STROKE: "rod reading outside the stroke"}
 
 

@@ -35,7 +35,7 @@ __all__ = ["BATCH_TICKS", "TickBatch", "batch_parts", "batch_writer", "block_wri
 
 #: Ticks buffered before they are encoded and written (1.28 s at 100 Hz; a record's
 #: chunk holds some 250 ticks).
-BATCH_TICKS = 512
+BATCH_TICKS = 128
 
 _F8 = np.dtype("<f8")
 _FLOATS = frozenset((float, np.float64))
