@@ -260,3 +260,26 @@ def test_diverging_run_aborts_exit_3_with_reason(tmp_path, capsys, monkeypatch, 
     from pncli.recorder import open_record
     rd = open_record(tmp_path / "d" / "record.mcap")
     assert not rd.truncated and rd.status == "aborted"
+
+
+@pytest.mark.parametrize("stage", ["analyse", "figures"])
+def test_ctrl_c_after_the_run_finalises_record_and_summary_exit_130(tmp_path, capsys, monkeypatch, stage):
+    """A Ctrl-C while the run is analysed or drawn (after the session): exit 130, one error
+    line, the record whole and summary.json saying what was cut (it was a traceback-less
+    'error: aborted' with no summary)."""
+    from pncli.experiments.step_response import StepResponse
+    from pncli.recorder import open_record
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(StepResponse, stage, interrupted)
+    monkeypatch.chdir(tmp_path)
+    code, out, err = _run_main(["run", "step-response", "--axis", "z", "--json", "--out", "d"], capsys)
+    assert code == 130, err
+    assert err.count("error:") == 1 and "interrupted" in err and "Traceback" not in err
+    s = json.loads((tmp_path / "d" / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["exit_code"] == 130
+    assert ("during the analysis" if stage == "analyse" else "while drawing the figures") in s["reason"]
+    rd = open_record(tmp_path / "d" / "record.mcap")
+    assert not rd.truncated and rd.message_count("/sensors") > 100
+    assert rd.status == ("interrupted" if stage == "analyse" else "completed")

@@ -267,6 +267,10 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
             # a run without the data a metric needs gives NaN (a failed check), not warnings
             warnings.simplefilter("ignore", RuntimeWarning)
             metrics, checks = exp.analyse(reader) if status == "completed" else ({}, [])
+    except KeyboardInterrupt as exc:   # Ctrl-C while analysing: the record is whole, its metrics are not
+        status, reason = "interrupted", (f"{interrupt_reason(exc)} during the analysis: the run is recorded whole, "
+                                         f"without its metrics and checks")
+        metrics, checks = {}, []
     except Exception as exc:  # noqa: BLE001
         if status == "completed":
             status, reason = "aborted", f"analysis failed: {type(exc).__name__}: {exc}"
@@ -318,13 +322,19 @@ def _run_in(prep: PreparedRun, backend, run_dir: Path, lock, progress_factory, t
         return _finish_after_write_failure(rec, run_dir, rec_path, exp_cls.name, opts, t_end)
     figs = []
     try:
-        if status == "completed" and reader is not None and opts.figures:
-            # the same messages the analysis read: the figures need no second pass over the file
-            from pncli.plotting.style import output  # matplotlib (slow to import): on the first figure
-            with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"), \
-                    output(opts.fig_format, opts.dpi):
-                warnings.simplefilter("ignore", RuntimeWarning)
-                figs = [str(p) for p in exp.figures(reader, run_dir)]
+        try:
+            if status == "completed" and reader is not None and opts.figures:
+                # the same messages the analysis read: the figures need no second pass over the file
+                from pncli.plotting.style import output  # matplotlib (slow to import): on the first figure
+                with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"), \
+                        output(opts.fig_format, opts.dpi):
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    figs = [str(p) for p in exp.figures(reader, run_dir)]
+        except KeyboardInterrupt as exc:   # Ctrl-C while drawing: the run and its record are complete
+            summary["status"] = "interrupted"
+            summary["reason"] = (f"{interrupt_reason(exc)} while drawing the figures: the run and its record are "
+                                 f"complete (`pncli plot {rec_path}` draws them)")
+            summary["exit_code"] = exit_code_of(summary)
         summary["figures"] = figs
         _write_summary(run_dir, summary)
     except OSError as exc:

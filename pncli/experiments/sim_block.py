@@ -228,11 +228,8 @@ class SimBlockRunner:
 
     def capacity(self) -> int:
         """Ticks the next block may hold: the rest of the sensor model's noise block."""
-        sm = self.rig.sensors
-        if sm._i >= len(sm._block):
-            sm._block = sm.rng.standard_normal((1024, 13))
-            sm._i = 0
-        return len(sm._block) - sm._i
+        block, k = self.rig.sensors.noise_rows()
+        return len(block) - k
 
     def run(self, sample: SensorSample, h_ref: np.ndarray) -> tuple[BlockOutput, SensorSample]:
         """``len(h_ref)`` ticks from ``sample`` (at most :meth:`capacity`); returns what they
@@ -255,6 +252,7 @@ class SimBlockRunner:
         if stats is None:
             stats = rig.integrator_stats = np.zeros(3, dtype=np.int64)
         ctl = self.ctl
+        noise, k_noise = sm.noise_rows()
         rod_s = np.array(sample.rod_m, dtype=float)
         p_s = np.array(sample.pressure_Pa, dtype=float)
         f_s = np.array([float(sample.force_N)])
@@ -270,7 +268,7 @@ class SimBlockRunner:
             rig._seg_v, rig.prm, rig._base, rig._plat, rig._L0, rig._fing, rig.finger is not None,
             rig.rig.integrator.max_step_s, core.ATOL, rig._open_time, rig._last_duties, rig._flows_in,
             rig._flows_out, stats, self._sens, sm.rod_offset_m, sm.pressure_offset_Pa, sm.force_offset_N,
-            sm._block, sm._i, *ctl._kernel_args, rod_s, p_s, f_s, active,
+            noise, k_noise, *ctl._kernel_args, rod_s, p_s, f_s, active,
             ctl_out, fk, rec_rod, rec_p, rec_f, duties, truth, fpad, cp)
         # periods stepped and samples read: a guard or FK stop is before its tick, a plant
         # failure in the period after it (SimulatedRig.step counts a non-finite period)
@@ -279,7 +277,7 @@ class SimBlockRunner:
         rig.k += stepped
         rig.rk4_steps += int(steps)
         rig._aux_key = None
-        sm._i += measured
+        sm.consume(measured)
         seq0 = be._k
         seq = np.arange(seq0, seq0 + done, dtype=np.int64)
         applied = seq - 1

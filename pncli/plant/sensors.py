@@ -61,18 +61,29 @@ class SensorModel:
     def _q(x, res):
         return np.round(x / res) * res
 
-    def read(self, rod_m, pressure_Pa, force_N):
-        """Readings of the 6 potentiometers, 6 pressure sensors and the force sensor."""
+    def noise_rows(self):
+        """``(block, k)``: the noise of the next readings are rows ``k, k + 1, ..`` of ``block`` (13
+        standard normal draws a period; a new block of 1024 periods is drawn when one is used up).
+        A caller that reads ``n`` of them itself (a compiled block of ticks) then calls
+        :meth:`consume`."""
         if self._i >= len(self._block):
             self._block = self.rng.standard_normal((1024, 13))
             self._i = 0
-        k = self._i
+        return self._block, self._i
+
+    def consume(self, n: int) -> None:
+        """Count ``n`` rows of :meth:`noise_rows` as read."""
+        self._i += int(n)
+
+    def read(self, rod_m, pressure_Pa, force_N):
+        """Readings of the 6 potentiometers, 6 pressure sensors and the force sensor."""
+        block, k = self.noise_rows()
         self._i += 1
         s = self.s
         rod, pr = np.empty(6), np.empty(6)
         f = read_sensors(np.ascontiguousarray(rod_m, dtype=float), np.ascontiguousarray(pressure_Pa, dtype=float),
                          float(force_N), self.rod_offset_m, self.pressure_offset_Pa, self.force_offset_N,
-                         self._block, k, s.pot_noise_m, s.pot_resolution_m, s.pressure_noise_Pa,
+                         block, k, s.pot_noise_m, s.pot_resolution_m, s.pressure_noise_Pa,
                          s.pressure_resolution_Pa, s.force_noise_N, s.force_resolution_N, rod, pr)
         return rod, pr, f
 
