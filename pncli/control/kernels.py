@@ -10,7 +10,9 @@ in :mod:`pncli.control.position` and docs/control.md.
 The controller reads only the sensor sample (rods, pressures); the kernels are given
 nothing else of the rig but the controller's own nominal numbers.  Matrix-vector products
 go through BLAS (``np.dot``) as NumPy's ``@`` does, so they give NumPy's bits; the two
-solves (LAPACK) and the sums written as loops agree with NumPy to round-off.
+6x6 solves (Gaussian elimination with partial pivoting,
+:func:`pncli.kinematics._kernels.solve_pivoted`, not LAPACK: numba compiles its binding in
+seconds on a cold cache) and the sums written as loops agree with NumPy to round-off.
 
 Array layouts (all float64, C order)
 ------------------------------------
@@ -160,7 +162,8 @@ def gravity_links(h, prm, base, plat, f):
     """
     mass = prm[P_MASS]
     if mass <= 0:
-        f[:] = 0.0
+        for i in range(6):
+            f[i] = 0.0
         return
     _, n, r = K.leg_vectors(h, base, plat)
     Jt = K.twist_jacobian(n, r)
@@ -179,7 +182,11 @@ def gravity_links(h, prm, base, plat, f):
     for i in range(6):
         for j in range(6):
             JtT[i, j] = Jt[j, i]
-    f[:] = np.linalg.solve(JtT, w)
+    x, ok = K.solve_pivoted(JtT, w)
+    if not ok:
+        raise np.linalg.LinAlgError("Matrix is singular to machine precision.")
+    for i in range(6):
+        f[i] = x[i]
 
 
 @njit(cache=True, inline="always")
@@ -199,7 +206,9 @@ def inertial_links(J, acc, M, m_n, f):
     for i in range(6):
         for j in range(6):
             JT[i, j] = J[j, i]
-    a = np.linalg.solve(JT, Ma)
+    a, ok = K.solve_pivoted(JT, Ma)
+    if not ok:
+        raise np.linalg.LinAlgError("Matrix is singular to machine precision.")
     for i in range(6):
         f[i] += a[i] - m_n * Ja[i]
 
@@ -265,8 +274,9 @@ def controller_step(prm, base, plat, L0, M, S_gr, x_gr, S_c1, x_c1, S_acc, x_acc
     h, it, res, ok = K.fk_newton(Lt, state[ST_H], base, plat, prm[P_FK_TOL], int(prm[P_FK_ITER]))
     if not ok:
         return it, res, False, 1.0
-    state[ST_H, :] = h
-    out[OUT_H, :] = h
+    for i in range(6):   # element by element: a slice assignment compiles numba's shape-error messages
+        state[ST_H, i] = h[i]
+        out[OUT_H, i] = h[i]
     # Eq. 11's H_d, inside the stroke
     s = clamp_to_stroke(h_d_wanted, prm, base, plat, L0)
     h_d = out[OUT_H_D]
@@ -289,7 +299,9 @@ def controller_step(prm, base, plat, L0, M, S_gr, x_gr, S_c1, x_c1, S_acc, x_acc
     sld = out[OUT_SL_D]
     v = out[OUT_SL]
     l_prev = state[ST_L_PREV]
-    sld[:] = np.dot(J, shd)
+    sld_J = np.dot(J, shd)
+    for i in range(6):
+        sld[i] = sld_J[i]
     for i in range(6):
         v[i] = (rod[i] - l_prev[i]) / T
         l_prev[i] = rod[i]

@@ -46,16 +46,25 @@ OK, NON_FINITE_READING, OUTSIDE_STROKE, FK_FAILED, DIVERGED, NON_FINITE_STATE = 
 
 
 @njit(cache=True)
+def _keep(rod, rodv, pg, cp, aux_rod, aux_rodv, aux_pg, aux_cp):
+    """Copy the plant's outputs into ``aux_*`` (element by element: a slice assignment makes numba
+    compile its shape-error messages, seconds on a cold cache)."""
+    for i in range(6):
+        aux_rod[i] = rod[i]
+        aux_rodv[i] = rodv[i]
+        aux_pg[i] = pg[i]
+    for i in range(3):
+        aux_cp[i] = cp[i]
+
+
+@njit(cache=True)
 def _measure(x, valve_now, flink, prm, base, plat, L0, fing, has_finger, force_other, sens, rod_off, p_off, f_off,
              noise, k, aux_rod, aux_rodv, aux_pg, aux_cp, rod_s, p_s):
     """The plant's outputs at ``x`` into ``aux_*`` (for the truth) and the sample read from them
     into ``rod_s``, ``p_s`` (:meth:`SimulatedRig.measure <pncli.plant.rig.SimulatedRig.measure>`);
     returns ``(force sensor reading, pad force)``."""
     rod, rodv, pg, fpad, cp = core.aux_outputs(x, valve_now, 0.0, flink, prm, base, plat, L0, fing)
-    aux_rod[:] = rod
-    aux_rodv[:] = rodv
-    aux_pg[:] = pg
-    aux_cp[:] = cp
+    _keep(rod, rodv, pg, cp, aux_rod, aux_rodv, aux_pg, aux_cp)
     force = fpad if has_finger else force_other
     f = read_sensors(rod, pg, force, rod_off, p_off, f_off, noise, k, sens[0], sens[1], sens[2], sens[3],
                      sens[4], sens[5], rod_s, p_s)
@@ -95,10 +104,7 @@ def sim_block(n, h_ref, fp0, fp1, fl0, fl1, fl_sum, guard,
     aux_rod, aux_rodv, aux_pg, aux_cp = np.empty(6), np.empty(6), np.empty(6), np.empty(3)
     rod_t, pg_t = np.empty(6), np.empty(6)
     rod, rodv, pg, fpad, cp = core.aux_outputs(x, valve_now, 0.0, fl0[0], prm, base, plat, L0, fing)
-    aux_rod[:] = rod
-    aux_rodv[:] = rodv
-    aux_pg[:] = pg
-    aux_cp[:] = cp
+    _keep(rod, rodv, pg, cp, aux_rod, aux_rodv, aux_pg, aux_cp)
     pad = fpad
     steps_total = 0
     d_period = np.empty(6)
@@ -130,7 +136,8 @@ def sim_block(n, h_ref, fp0, fp1, fl0, fl1, fl_sum, guard,
         rec_f[j] = f_s[0]
         truth_rows(x, aux_rod, aux_rodv, aux_pg, flows_in, flows_out, open_time, T, truth[j])
         fpad_out[j] = pad
-        cp_out[j, :] = aux_cp
+        for i in range(3):
+            cp_out[j, i] = aux_cp[i]
         try:
             steps_total += core.step_period(x, active, T, valve_t[0], valve_t[1], valve_t[2], coil_prev,
                                             valve_now, ev_t, ev_s, ev_n, seg_t, seg_v, fp0[j], fp1[j], fl0[j],
@@ -138,15 +145,18 @@ def sim_block(n, h_ref, fp0, fp1, fl0, fl1, fl_sum, guard,
                                             d_period, flows_in, flows_out, stats)
         except Exception:  # noqa: BLE001 - the integrator gave up: the caller names it
             return j + 1, DIVERGED, steps_total
-        last_duties[:] = d_period
+        for i in range(6):
+            last_duties[i] = d_period[i]
         for i in range(x.shape[0]):
             if not np.isfinite(x[i]):
                 return j + 1, NON_FINITE_STATE, steps_total
-        active[:] = duties[j]
+        for i in range(6):
+            active[i] = duties[j, i]
         f, pad = _measure(x, valve_now, fl0[j + 1], prm, base, plat, L0, fing, has_finger, fl_sum[j + 1], sens,
                           rod_off, p_off, f_off, noise, k_noise + j, aux_rod, aux_rodv, aux_pg, aux_cp, rod_t, pg_t)
-        rod_s[:] = rod_t
-        p_s[:] = pg_t
+        for i in range(6):
+            rod_s[i] = rod_t[i]
+            p_s[i] = pg_t[i]
         f_s[0] = f
     return n, OK, steps_total
 
