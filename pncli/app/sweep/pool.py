@@ -28,8 +28,11 @@ from pncli.control.params import load_controller
 from pncli.control.position import PositionController
 from pncli.experiments.session import Session
 from pncli.experiments.signals import Terminated
+from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant.params import load_rig
+from pncli.plant.rig import warm_up as warm_up_rig
 from pncli.recorder import Recorder
+from pncli.samples import SensorSample
 
 __all__ = ["RunPool", "cores", "warm_up"]
 
@@ -45,15 +48,42 @@ def cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def _warm_plant() -> None:
+    """Compile (or load) the plant's kernels: one period, the sensors, the truth."""
+    warm_up_rig(load_rig())
+
+
+def _warm_controller() -> None:
+    """Compile (or load) the controller's kernels (forward kinematics, Fig. 3) on a rest sample."""
+    rig = load_rig()
+    geometry = StewartGeometry(rig.geometry, rig.cylinder.stroke_m)
+    ctl = PositionController(load_controller(), geometry)
+    rest = SensorSample(seq=0, t_s=0.0, rod_m=np.zeros(6), pressure_Pa=np.zeros(6), force_N=0.0)
+    for _ in range(2):   # the first step starts the controller (Python), the second is the kernel
+        ctl.step(rest, np.zeros(6))
+
+
 def warm_up() -> None:
     """Compile, or load from numba's cache, the kernels a run uses, in this process.
 
     A few closed-loop ticks of the simulated rig, recorded into a temporary file (plant,
-    kinematics, controller, the recorder's kernel).  Called before the workers are forked,
-    so that they start with every kernel compiled: on an empty cache the compilation is
-    done once, not once per worker at the same time.  Never raises.
+    kinematics, controller, the session's compiled block, the recorder's kernel).  Called
+    before the workers are forked, so that they start with every kernel compiled: on an
+    empty cache the compilation is done once, not once per worker at the same time.  With
+    two cores the plant (the longest compile) is compiled in a child process while this
+    one compiles the controller, both into numba's cache, from which the ticks then load
+    them (the block, which calls both, is compiled last).  Never raises.
     """
     try:
+        child = None
+        if cores() >= 2:
+            child = multiprocessing.get_context("fork").Process(target=_warm_plant, daemon=True)
+            child.start()
+        try:
+            _warm_controller()
+        finally:
+            if child is not None:
+                child.join()
         backend = SimBackend(load_rig(), seed=0)
         with tempfile.TemporaryDirectory() as d, Recorder(Path(d) / "warm-up.mcap", {}) as rec:
             session = Session(backend, PositionController(load_controller(), backend.plant.geometry), rec)
