@@ -52,13 +52,15 @@ def _run(tmp_path, name, experiment, monkeypatch, blocks: bool):
     return summary, _messages(next((tmp_path / name).glob("*.mcap")))
 
 
-@pytest.mark.parametrize("experiment", ["step-response", "identify"])
+@pytest.mark.parametrize("experiment", ["step-response", "identify", "open-loop"])
 def test_a_run_in_blocks_records_what_its_ticks_record(tmp_path, monkeypatch, experiment):
     s_blocks, m_blocks = _run(tmp_path, "blocks", experiment, monkeypatch, blocks=True)
     s_ticks, m_ticks = _run(tmp_path, "ticks", experiment, monkeypatch, blocks=False)
     assert len(m_blocks) == len(m_ticks) > 1000
     topics = {t for t, *_ in m_ticks}
-    assert {"/controller", "/sensors", "/command", "/truth/legs", "/legs", "/tf"} <= topics
+    assert {"/sensors", "/command", "/truth/legs"} <= topics
+    if experiment != "open-loop":
+        assert {"/controller", "/legs", "/tf"} <= topics
     for a, b in zip(m_blocks, m_ticks):
         assert a == b
     for key in ("status", "checks_passed", "metrics"):

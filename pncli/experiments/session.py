@@ -66,13 +66,16 @@ def _guard_error(status: int, t_s: float) -> RunAborted:
     return RunAborted(f"{_GUARDS[status]} at t = {t_s:.2f} s: valves vented")
 
 
-def _block_values(out: BlockOutput, h_ref: np.ndarray) -> tuple:
-    """The values of a block's ticks for the block writer, in :data:`_TICK`'s order and names."""
+def _block_values(out: BlockOutput, h_ref: np.ndarray | None) -> tuple:
+    """The values of a block's ticks for the block writer, in :data:`_TICK`'s order and names
+    (``h_ref`` None: open loop, no controller and no pose)."""
     c, tr, n = out.controller, out.truth, out.ticks
     h = c[:, CK.OUT_H]
-    return ((h_ref, c[:, CK.OUT_H_D], c[:, CK.OUT_H_MODEL], h, c[:, CK.OUT_SL_D], c[:, CK.OUT_P_CMD],
-             c[:, CK.OUT_DOB], out.fk[:, 0].astype(np.int64), out.fk[:, 1]),
-            (h,),
+    controller = None if h_ref is None else (
+        h_ref, c[:, CK.OUT_H_D], c[:, CK.OUT_H_MODEL], h, c[:, CK.OUT_SL_D], c[:, CK.OUT_P_CMD], c[:, CK.OUT_DOB],
+        out.fk[:, 0].astype(np.int64), out.fk[:, 1])
+    return (controller,
+            None if h_ref is None else (h,),
             (out.seq, out.rod_m, out.pressure_Pa, out.force_N, np.zeros(n, dtype=np.int64), out.applied_seq),
             (out.seq, out.duties, np.ones(n, dtype=np.bool_)),
             (tr[:, 0], tr[:, 1]),
@@ -215,23 +218,28 @@ class Session:
                                                 (-self.stroke_guard_m, self.stroke_m + self.stroke_guard_m))
         return self._block_runner
 
-    def _run_blocks(self, runner: SimBlockRunner, end: int, ref) -> None:
+    def _run_blocks(self, runner: SimBlockRunner, end: int, ref=None, duties=None) -> None:
         """The ticks up to device tick ``end`` as compiled blocks (:func:`~pncli.experiments.sim_block.sim_block`):
-        the same ticks, records, checks and errors as :meth:`run`'s loop, a block at a time
-        (a block ends at a batch of the record, at the sensor model's noise block or at ``end``)."""
+        the same ticks, records, checks and errors as :meth:`run`'s loop (``ref``) or
+        :meth:`run_duties`' (``duties``), a block at a time (a block ends at a batch of the
+        record, at the sensor model's noise block or at ``end``)."""
         T, t0 = self.backend.period_s, self.t0_s
         while self.sample.seq < end:
             s = self.sample
             n = min(end - s.seq, runner.capacity(), BLOCK_TICKS)
             t = [(s.seq + j) * T - t0 for j in range(n)]   # the instants of the samples (s.t_s - t0_s)
-            h_ref = np.array([ref(tj) for tj in t], dtype=float).reshape(n, 6)
+            if duties is None:
+                h_ref, d_in = np.array([ref(tj) for tj in t], dtype=float).reshape(n, 6), None
+            else:
+                h_ref, d_in = None, np.array([np.asarray(duties(tj), float).reshape(6) for tj in t])
             c0 = time.perf_counter()
             with signals_deferred():   # a block is recorded whole, even when interrupted
-                out, self.sample = runner.run(s, h_ref)
-                self.wall_control_s += time.perf_counter() - c0
+                out, self.sample = runner.run(s, h_ref, d_in)
+                if duties is None:
+                    self.wall_control_s += time.perf_counter() - c0
                 done = out.ticks
                 if done:
-                    self._log_block(np.array(t[:done]), *_block_values(out, h_ref[:done]))
+                    self._log_block(np.array(t[:done]), *_block_values(out, None if h_ref is None else h_ref[:done]))
             self.exchanges += done
             if self.progress is not None and done:
                 self.progress(done)
@@ -262,6 +270,12 @@ class Session:
 
     def run_duties(self, n_ticks: int, duties: Callable[[float], np.ndarray]) -> None:
         """Open loop: advance ``n_ticks`` device ticks applying ``duties(t)`` (no controller)."""
+        if self.sample is None:
+            self.first()
+        blocks = self._blocks(None)
+        if blocks is not None:
+            self._run_blocks(blocks, self.sample.seq + int(n_ticks), duties=duties)
+            return
         for s in self._ticks(n_ticks):
             t = s.t_s - self.t0_s
             applied = self.backend.send_action(np.asarray(duties(t), float))

@@ -15,7 +15,9 @@ the session's order:
    (:func:`pncli.plant.core.step_period`: the backend's time rule), then the next
    sample (:func:`pncli.plant.core.aux_outputs`, :func:`pncli.plant.sensors.read_sensors`).
 
-What it computes is what the per-tick path computes, call for call on the same kernels
+Open loop (:meth:`~pncli.experiments.session.Session.run_duties`) runs the same blocks
+with the duties given and no guard or controller.  What it computes is what the per-tick
+path computes, call for call on the same kernels
 (tests/test_sim_block.py compares the records message by message); the controller
 still reads only the sample.  :class:`SimBlockRunner` holds the Python side: the
 reference, the finger and link forces evaluated on the block's instants (functions of
@@ -72,7 +74,7 @@ def _measure(x, valve_now, flink, prm, base, plat, L0, fing, has_finger, force_o
 
 
 @njit(cache=True)
-def sim_block(n, h_ref, fp0, fp1, fl0, fl1, fl_sum, guard,
+def sim_block(n, closed, h_ref, duty_in, fp0, fp1, fl0, fl1, fl_sum, guard,
               x, T, valve_t, coil_prev, valve_now, ev_t, ev_s, ev_n, seg_t, seg_v, prm, base, plat, L0, fing,
               has_finger, max_step, atol, open_time, last_duties, flows_in, flows_out, stats,
               sens, rod_off, p_off, f_off, noise, k_noise,
@@ -82,7 +84,9 @@ def sim_block(n, h_ref, fp0, fp1, fl0, fl1, fl_sum, guard,
               ctl_out, fk, rec_rod, rec_p, rec_f, duties, truth, fpad_out, cp_out):
     """``n`` closed-loop ticks (module docstring), from the sample in ``rod_s``, ``p_s``, ``f_s[0]``.
 
-    Per tick ``j``: ``h_ref[j]`` the reference; ``fp0[j]``, ``fp1[j]`` the finger's push and
+    ``closed``: position control, ``h_ref[j]`` the reference of tick ``j``; else open loop
+    (:meth:`Session.run_duties <pncli.experiments.session.Session.run_duties>`: no guards,
+    no controller), ``duty_in[j]`` the duties sent.  Per tick ``j``: ``fp0[j]``, ``fp1[j]`` the finger's push and
     ``fl0[j]``, ``fl1[j]`` the link forces at the period's ends; ``fl_sum[j + 1]`` the
     force sensor's reading of the link forces at the next sample (no finger); ``guard``
     the rods' allowed range ``(lo, hi)``, m.  The plant's arrays are those of
@@ -109,25 +113,26 @@ def sim_block(n, h_ref, fp0, fp1, fl0, fl1, fl_sum, guard,
     steps_total = 0
     d_period = np.empty(6)
     for j in range(n):
-        lo_r = np.inf
-        hi_r = -np.inf
+        if closed:
+            lo_r = np.inf
+            hi_r = -np.inf
+            for i in range(6):
+                if not (np.isfinite(rod_s[i]) and np.isfinite(p_s[i])):
+                    return j, NON_FINITE_READING, steps_total
+            for i in range(6):
+                lo_r = min(lo_r, rod_s[i])
+                hi_r = max(hi_r, rod_s[i])
+            if lo_r < guard[0] or hi_r > guard[1]:
+                return j, OUTSIDE_STROKE, steps_total
+            it, res, ok, _clamp = CK.controller_step(c_prm, c_base, c_plat, c_L0, c_M, S_gr, x_gr, S_c1, x_c1,
+                                                      S_acc, x_acc, S_q, x_q, S_qn, x_qn, S_c2, x_c2, c_state,
+                                                      rod_s, p_s, h_ref[j], ctl_out[j])
+            fk[j, 0] = it
+            fk[j, 1] = res
+            if not ok:
+                return j, FK_FAILED, steps_total
         for i in range(6):
-            if not (np.isfinite(rod_s[i]) and np.isfinite(p_s[i])):
-                return j, NON_FINITE_READING, steps_total
-        for i in range(6):
-            lo_r = min(lo_r, rod_s[i])
-            hi_r = max(hi_r, rod_s[i])
-        if lo_r < guard[0] or hi_r > guard[1]:
-            return j, OUTSIDE_STROKE, steps_total
-        it, res, ok, _clamp = CK.controller_step(c_prm, c_base, c_plat, c_L0, c_M, S_gr, x_gr, S_c1, x_c1,
-                                                  S_acc, x_acc, S_q, x_q, S_qn, x_qn, S_c2, x_c2, c_state,
-                                                  rod_s, p_s, h_ref[j], ctl_out[j])
-        fk[j, 0] = it
-        fk[j, 1] = res
-        if not ok:
-            return j, FK_FAILED, steps_total
-        for i in range(6):
-            d = ctl_out[j, CK.OUT_DUTY, i]
+            d = ctl_out[j, CK.OUT_DUTY, i] if closed else duty_in[j, i]
             if d != d:
                 d = 0.0
             duties[j, i] = min(max(d, 0.0), 1.0)
@@ -201,7 +206,7 @@ class SimBlockRunner:
     backend : SimBackend
         Connected, armed (its first sample taken).
     controller : PositionController
-        Compiled, started (it has stepped once).
+        Compiled; started (it has stepped once) before a block of position control.
     guard_m : (float, float)
         The session's stroke guard on the rod readings, m.
     """
@@ -220,8 +225,8 @@ class SimBlockRunner:
     @staticmethod
     def applies(backend, controller, loop, viewer) -> bool:
         """Whether blocks can stand for the session's ticks: the simulator and a compiled
-        controller (started before a block: its first step is Python), position control (no
-        compliance loop), no live view."""
+        controller (started before a block of position control: its first step is Python),
+        position control with no compliance loop or open loop, no live view."""
         return (type(backend) is SimBackend and type(controller) is PositionController and controller.compiled
                 and loop is None and viewer is None)
 
@@ -241,11 +246,16 @@ class SimBlockRunner:
         block, k = self.rig.sensors.noise_rows()
         return len(block) - k
 
-    def run(self, sample: SensorSample, h_ref: np.ndarray) -> tuple[BlockOutput, SensorSample]:
-        """``len(h_ref)`` ticks from ``sample`` (at most :meth:`capacity`); returns what they
+    def run(self, sample: SensorSample, h_ref: np.ndarray | None = None,
+            duties: np.ndarray | None = None) -> tuple[BlockOutput, SensorSample]:
+        """``len(h_ref)`` ticks of position control from ``sample``, or with ``duties`` (n, 6)
+        ``len(duties)`` ticks of open loop (at most :meth:`capacity`); returns what they
         recorded and the session's sample after them: the next one, the one that stopped
         the block (guards, FK), or after a plant failure the last one recorded."""
-        n = len(h_ref)
+        closed = duties is None
+        n = len(h_ref) if closed else len(duties)
+        h_ref = np.zeros((n, 6)) if h_ref is None else np.ascontiguousarray(h_ref, dtype=float)
+        duties_in = np.zeros((n, 6)) if closed else np.ascontiguousarray(duties, dtype=float)
         rig, be, sm = self.rig, self.backend, self.rig.sensors
         T = rig.period_s
         k0 = rig.k
@@ -270,16 +280,16 @@ class SimBlockRunner:
         ctl_out = np.empty((n, CK.N_OUT, 6))
         fk = np.zeros((n, 2))
         rec_rod, rec_p, rec_f = np.empty((n, 6)), np.empty((n, 6)), np.empty(n)
-        duties, truth = np.empty((n, 6)), np.empty((n, 10, 6))
+        sent, truth = np.empty((n, 6)), np.empty((n, 10, 6))
         fpad, cp = np.empty(n), np.empty((n, 3))
         done, status, steps = sim_block(
-            n, np.ascontiguousarray(h_ref, dtype=float), fp0, fp1, fl0, fl1, fl_sum, self._guard,
+            n, closed, h_ref, duties_in, fp0, fp1, fl0, fl1, fl_sum, self._guard,
             rig.x, T, self._valve_t, rig._coil_prev, rig._valve_now, rig._ev_t, rig._ev_s, rig._ev_n, rig._seg_t,
             rig._seg_v, rig.prm, rig._base, rig._plat, rig._L0, rig._fing, rig.finger is not None,
             rig.rig.integrator.max_step_s, core.ATOL, rig._open_time, rig._last_duties, rig._flows_in,
             rig._flows_out, stats, self._sens, sm.rod_offset_m, sm.pressure_offset_Pa, sm.force_offset_N,
             noise, k_noise, *ctl._kernel_args, rod_s, p_s, f_s, active,
-            ctl_out, fk, rec_rod, rec_p, rec_f, duties, truth, fpad, cp)
+            ctl_out, fk, rec_rod, rec_p, rec_f, sent, truth, fpad, cp)
         # periods stepped and samples read: a guard or FK stop is before its tick, a plant
         # failure in the period after it (SimulatedRig.step counts a non-finite period)
         stepped = done - (status == DIVERGED)
@@ -293,7 +303,7 @@ class SimBlockRunner:
         applied = seq - 1
         if done:
             applied[0] = sample.applied_seq
-            be._pending = duties[done - 1].copy()
+            be._pending = sent[done - 1].copy()
             be._pending_seq = seq0 + done - 1
             if measured:
                 be._active = active.copy()
@@ -301,7 +311,7 @@ class SimBlockRunner:
         be._k += measured
         out = BlockOutput(ticks=done, status=status, controller=ctl_out[:done], fk=fk[:done], seq=seq,
                           applied_seq=applied, rod_m=rec_rod[:done], pressure_Pa=rec_p[:done], force_N=rec_f[:done],
-                          duties=duties[:done], truth=truth[:done],
+                          duties=sent[:done], truth=truth[:done],
                           finger_force_N=fpad[:done] if rig.finger is not None else np.zeros(done),
                           contact_point_m=cp[:done] if rig.finger is not None else np.zeros((done, 3)),
                           link_force_N=fl0[:done].copy(), fk_failure=(int(fk[done, 0]), float(fk[done, 1]))
