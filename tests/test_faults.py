@@ -237,10 +237,10 @@ def test_diverging_run_aborts_exit_3_with_reason(tmp_path, capsys, monkeypatch, 
     if blocks:
         orig_run = SimBlockRunner.run
 
-        def run(self, sample, h_ref):
+        def run(self, *args):
             if self.rig.k >= 100:
                 self.rig.x[14] = np.nan
-            return orig_run(self, sample, h_ref)
+            return orig_run(self, *args)
         monkeypatch.setattr(SimBlockRunner, "run", run)
     else:
         monkeypatch.setattr(SimBlockRunner, "applies", staticmethod(lambda *a: False))
