@@ -37,14 +37,20 @@ def _per_tick(monkeypatch):
     monkeypatch.setattr(SimBlockRunner, "applies", staticmethod(lambda *a: False))
 
 
+def _path(m, blocks: bool) -> list:
+    """The blocks (``blocks``) or the per-tick loop for what runs under ``m``; the list of block calls."""
+    if not blocks:
+        _per_tick(m)
+    calls = []
+    real = SimBlockRunner.run
+    m.setattr(SimBlockRunner, "run", lambda self, *a: calls.append(1) or real(self, *a))
+    return calls
+
+
 def _run(tmp_path, name, experiment, monkeypatch, blocks: bool):
     monkeypatch.setattr("pncli.recorder.writer.time.time_ns", lambda: ORIGIN_NS)
     with monkeypatch.context() as m:
-        if not blocks:
-            _per_tick(m)
-        calls = []
-        real = SimBlockRunner.run
-        m.setattr(SimBlockRunner, "run", lambda self, *a: calls.append(1) or real(self, *a))
+        calls = _path(m, blocks)
         summary = run_experiment(get_experiment(experiment),
                                  RunOptions(experiment=experiment, out=tmp_path / name, force=True, progress=False,
                                             seed=0, rig="paper"))
@@ -87,11 +93,7 @@ def _both(tmp_path, monkeypatch, before=None, n=300, **kw):
     out = {}
     for blocks in (True, False):
         with monkeypatch.context() as m:
-            if not blocks:
-                _per_tick(m)
-            calls = []
-            real = SimBlockRunner.run
-            m.setattr(SimBlockRunner, "run", lambda self, *a: calls.append(1) or real(self, *a))
+            calls = _path(m, blocks)
             s, rec = _session(tmp_path, f"b{blocks}", **kw)
             err = None
             try:
