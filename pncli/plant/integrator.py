@@ -74,7 +74,7 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
     period (``fp0 -> fp1``, ``fl0 -> fl1``).
 
     ``wk`` (9, n) scratch, ``fl`` (6,) scratch, ``valve`` (6,) int scratch, ``ws`` the
-    :func:`make_workspace` tuple.  ``stats`` (3,) int accumulates accepted steps,
+    :func:`~pncli.plant.rhs.make_workspace` array.  ``stats`` (3,) int accumulates accepted steps,
     rejected steps and right-hand-side evaluations.  ``open_time`` (6,) receives the
     time each valve spent open to supply.  Returns the number of accepted steps.
     """

@@ -7,13 +7,32 @@ are neglected: rods weigh 3 % of the platform).  A finger on a fixed line presse
 shell through a pad that only pushes.
 
 These kernels are inlined into the right-hand side (:mod:`pncli.plant.rhs`) and take
-its floating-point flags; ``Rt`` is the rotation matrix as a row-major 9-tuple.
+its floating-point flags (all but :func:`rotation_from_trig`); ``Rt`` is the rotation
+matrix as a row-major 9-tuple, ``Jt`` an array whose rows 0-5 are those of ``J^T``
+(leg ``i``: its unit vector ``n_i`` and moment arm ``r_i x n_i``).  Wrenches and
+accelerations are 6-tuples (force or linear part first).
 """
 
-import numpy as np
 from numba import njit
 
-__all__ = ["inertia_about_origin", "platform_wrench", "pad_force", "solve_accelerations", "rpy_rates"]
+__all__ = ["rotation_from_trig", "inertia_about_origin", "platform_wrench", "pad_force", "factor_mass_matrix",
+           "solve_factored", "rpy_rates"]
+
+
+@njit(cache=True, fastmath=False)
+def rotation_from_trig(cf, sf, ct, st, cp, sp):
+    """``R = Rz(psi) Ry(theta) Rx(phi)`` as a row-major 9-tuple from the cosines and sines of the angles.
+
+    The products of :func:`~pncli.kinematics._kernels.rot_rpy_into` in the same order,
+    for a caller that needs the sines and cosines itself (:func:`rpy_rates`).  Not
+    inlined, and its fast-math flags are set (off), so that numba does not compile it
+    with its first caller's (numba inherits unset flags, and one compiled version
+    serves every caller and the cache): its result is bit for bit that of ``rot_rpy``
+    (tests/test_plant_kernels.py).
+    """
+    return (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf,
+            sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf,
+            -st, ct * sf, ct * cf)
 
 
 @njit(inline="always")
@@ -35,35 +54,33 @@ def inertia_about_origin(Rt, M, cz, Ixx, Iyy, Izz):
 
 
 @njit(inline="always")
-def platform_wrench(Jt, f_leg, M, g, ci, w0, w1, w2, W):
-    """Wrench on the platform about the origin (base frame) into ``W`` (6,), without the finger.
+def platform_wrench(JF, M, g, ci, w0, w1, w2):
+    """Wrench on the platform about the origin (base frame), without the finger.
 
-    The leg forces through ``J^T``, gravity ``(0, 0, -M g)`` at the centre of mass, and
-    the bias terms ``-M w x (w x c)``, ``-w x (I_O w)``; ``ci`` is the tuple of
-    :func:`inertia_about_origin`.
+    ``JF`` the leg forces through ``J^T`` (6-tuple, summed by the caller), plus gravity
+    ``(0, 0, -M g)`` at the centre of mass and the bias terms ``-M w x (w x c)``,
+    ``-w x (I_O w)``; ``ci`` is the tuple of :func:`inertia_about_origin`.  Returns the
+    6-tuple.
     """
     c0, c1, c2, I00, I01, I02, I11, I12, I22 = ci
-    for a in range(6):
-        s = 0.0
-        for i in range(6):
-            s += Jt[i, a] * f_leg[i]
-        W[a] = s
+    W0, W1, W2, W3, W4, W5 = JF
     Fgz = -M * g
-    W[2] += Fgz
-    W[3] += c1 * Fgz
-    W[4] -= c0 * Fgz
+    W2 += Fgz
+    W3 += c1 * Fgz
+    W4 -= c0 * Fgz
     wc0 = w1 * c2 - w2 * c1
     wc1 = w2 * c0 - w0 * c2
     wc2 = w0 * c1 - w1 * c0
-    W[0] -= M * (w1 * wc2 - w2 * wc1)
-    W[1] -= M * (w2 * wc0 - w0 * wc2)
-    W[2] -= M * (w0 * wc1 - w1 * wc0)
+    W0 -= M * (w1 * wc2 - w2 * wc1)
+    W1 -= M * (w2 * wc0 - w0 * wc2)
+    W2 -= M * (w0 * wc1 - w1 * wc0)
     Iw0 = I00 * w0 + I01 * w1 + I02 * w2
     Iw1 = I01 * w0 + I11 * w1 + I12 * w2
     Iw2 = I02 * w0 + I12 * w1 + I22 * w2
-    W[3] -= w1 * Iw2 - w2 * Iw1
-    W[4] -= w2 * Iw0 - w0 * Iw2
-    W[5] -= w0 * Iw1 - w1 * Iw0
+    W3 -= w1 * Iw2 - w2 * Iw1
+    W4 -= w2 * Iw0 - w0 * Iw2
+    W5 -= w0 * Iw1 - w1 * Iw0
+    return W0, W1, W2, W3, W4, W5
 
 
 @njit(inline="always")
@@ -96,13 +113,16 @@ def pad_force(Rt, h0, h1, h2, v0, v1, v2, w0, w1, w2, fing, s_f, v_f, kpad, k3pa
 
 
 @njit(inline="always")
-def solve_accelerations(Jt, mr, M, ci, W, acc):
-    """Accelerations ``[v', w']`` into ``acc`` (6,): the 6x6 mass matrix solved against ``W``.
+def factor_mass_matrix(Jt, mr, M, ci):
+    """LDL^T factors of the mass matrix, which depends on the pose only (not on the forces).
 
     The mass matrix is the rigid platform's about the origin plus the rod masses
-    reflected through the legs (``m_r J^T J``); it is symmetric positive definite and
-    is solved by an unrolled square-root-free LDL^T factorisation (unit lower ``L``, six
-    divisions) and the two triangular solves.
+    reflected through the legs (``m_r J^T J``); it is symmetric positive definite and is
+    factorised unrolled and square-root free (unit lower ``L``, six divisions).
+
+    Returns ``(l10, l20, l21, l30, l31, l32, l40, l41, l42, l43, l50, l51, l52, l53, l54,
+    id0, id1, id2, id3, id4, id5)``: the strictly lower part of the unit lower ``L``
+    (``l<row><col>``) and the reciprocals of the pivots ``D``.
     """
     c0, c1, c2, I00, I01, I02, I11, I12, I22 = ci
     g00 = g10 = g11 = g20 = g21 = g22 = g30 = g31 = g32 = g33 = g40 = 0.0
@@ -195,6 +215,18 @@ def solve_accelerations(Jt, mr, M, ci, W, acc):
     l54 = u54 * id4
     d5 = m55 - l50 * u50 - l51 * u51 - l52 * u52 - l53 * u53 - l54 * u54
     id5 = 1.0 / d5
+    return (l10, l20, l21, l30, l31, l32, l40, l41, l42, l43, l50, l51, l52, l53, l54,
+            id0, id1, id2, id3, id4, id5)
+
+
+@njit(inline="always")
+def solve_factored(F, W):
+    """Accelerations ``[v', w'] = M^-1 W`` from the factors ``F`` of :func:`factor_mass_matrix`.
+
+    ``L y = W``, then ``D L^T a = y``; ``W`` and the result are 6-tuples.
+    """
+    (l10, l20, l21, l30, l31, l32, l40, l41, l42, l43, l50, l51, l52, l53, l54,
+     id0, id1, id2, id3, id4, id5) = F
     y0 = W[0]
     y1 = W[1] - l10 * y0
     y2 = W[2] - l20 * y0 - l21 * y1
@@ -207,18 +239,14 @@ def solve_accelerations(Jt, mr, M, ci, W, acc):
     a2 = y2 * id2 - l32 * a3 - l42 * a4 - l52 * a5
     a1 = y1 * id1 - l21 * a2 - l31 * a3 - l41 * a4 - l51 * a5
     a0 = y0 * id0 - l10 * a1 - l20 * a2 - l30 * a3 - l40 * a4 - l50 * a5
-    acc[0] = a0
-    acc[1] = a1
-    acc[2] = a2
-    acc[3] = a3
-    acc[4] = a4
-    acc[5] = a5
+    return a0, a1, a2, a3, a4, a5
 
 
 @njit(inline="always")
-def rpy_rates(theta, psi, w0, w1, w2):
-    """Roll-pitch-yaw rates from the angular velocity (base frame): ``E^-1 w`` (:func:`~pncli.kinematics._kernels.rpy_rate_matrix`)."""
-    ct, st = np.cos(theta), np.sin(theta)
-    cps, sps = np.cos(psi), np.sin(psi)
+def rpy_rates(ct, st, cps, sps, w0, w1, w2):
+    """Roll-pitch-yaw rates from the angular velocity (base frame): ``E^-1 w`` (:func:`~pncli.kinematics._kernels.rpy_rate_matrix`).
+
+    ``ct, st, cps, sps``: the cosine and sine of the pitch and of the yaw (those of the rotation).
+    """
     phid = (cps * w0 + sps * w1) / ct
     return phid, -sps * w0 + cps * w1, w2 + st * phid

@@ -7,6 +7,15 @@ the end stops (:mod:`pncli.plant.friction`), and the axial leg force.  Then the 
 (:mod:`pncli.plant.platform`): the wrench, the finger's pad, the mass matrix solved for
 the accelerations, and the roll-pitch-yaw rates.
 
+The evaluation runs in passes over the six legs so that the processor can overlap the
+legs' long chains of divisions, square roots and ``exp`` (a single loop left them
+waiting on one another): the geometry and the chamber pressures of every leg, the
+Stribeck factors, the mass matrix's factorisation (it depends on the pose only, so it
+overlaps the chambers' flows), then the flows, friction and leg forces, then the
+platform.  Wrenches and accelerations are scalars; the per-leg quantities between the
+passes live in the workspace (:func:`make_workspace`), so an evaluation touches no
+reference count (docs/simulator-performance.md).
+
 :func:`rhs` is the callable form (Python, the reference integrator, tests);
 :func:`rhs_body` is inlined (numba IR) into the integrator's single call site.
 """
@@ -14,24 +23,31 @@ the accelerations, and the roll-pitch-yaw rates.
 import numpy as np
 from numba import njit
 
-from pncli.kinematics._kernels import rot_rpy_into
 from pncli.plant.chamber import port_constants, temperature_rate, valve_flow
-from pncli.plant.friction import end_stop_force, lugre
+from pncli.plant.friction import end_stop_force, lugre, stribeck
 from pncli.plant.layout import P, X
-from pncli.plant.platform import (inertia_about_origin, pad_force, platform_wrench, rpy_rates,
-                                  solve_accelerations)
+from pncli.plant.platform import (factor_mass_matrix, inertia_about_origin, pad_force, platform_wrench,
+                                  rotation_from_trig, rpy_rates, solve_factored)
 from pncli.pneumatics import R_GAS
 
-__all__ = ["rhs", "rhs_body", "make_workspace"]
+__all__ = ["rhs", "rhs_body", "make_workspace", "WS_ROWS"]
+
+# rows of the workspace after J^T's six: per leg, the rod displacement and rate, m R / V,
+# the pressure, the outer-to-chamber pressure ratio of the open port, the Stribeck factor
+_L, _LD, _MRV, _P, _ROUT, _STR = 6, 7, 8, 9, 10, 11
+#: Rows of the workspace array.
+WS_ROWS = 12
 
 
 @njit(cache=True)
 def make_workspace():
-    """Scratch arrays of :func:`rhs`: ``(J_t (6, 6), R (3, 3), wrench (6), leg forces (6), accelerations (6))``.
+    """Scratch of :func:`rhs`: one ``(WS_ROWS, 6)`` array.
 
-    Callable from Python and from numba (allocated once per period, not per evaluation).
+    Rows 0-5 are ``J^T`` (row ``i``: leg ``i``'s unit vector and moment arm), the rest
+    per-leg quantities between the passes of an evaluation (column = leg).  Callable
+    from Python and from numba (allocated once per period, not per evaluation).
     """
-    return np.empty((6, 6)), np.empty((3, 3)), np.empty(6), np.empty(6), np.empty(6)
+    return np.empty((WS_ROWS, 6))
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
@@ -42,7 +58,7 @@ def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     finger's push force (N); ``flink`` (6,) compressive forces along the links (N);
     ``fing`` (10,) finger line origin (3, home frame), inward unit direction (3),
     contact point in the platform frame (3), 1.0 if the finger is present; ``ws`` the
-    scratch arrays of :func:`make_workspace`.
+    scratch array of :func:`make_workspace`.
     """
     return rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws)
 
@@ -54,9 +70,11 @@ def rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     Inlining matters: an ordinary call cost about 0.2 us, more than half the body
     (measured; the reference counting of its ~20 array arguments is the likely cause).
     """
-    Jt, R, W, f_leg, acc = ws
-    rot_rpy_into(x[X.RPY], x[X.RPY + 1], x[X.RPY + 2], R)
-    Rt = (R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2])
+    # one sine and cosine per angle, for the rotation and the roll-pitch-yaw rates
+    cf, sf = np.cos(x[X.RPY]), np.sin(x[X.RPY])
+    ct, st = np.cos(x[X.RPY + 1]), np.sin(x[X.RPY + 1])
+    cps, sps = np.cos(x[X.RPY + 2]), np.sin(x[X.RPY + 2])
+    Rt = rotation_from_trig(cf, sf, ct, st, cps, sps)
     R00, R01, R02, R10, R11, R12, R20, R21, R22 = Rt
     h0, h1, h2 = x[X.POS], x[X.POS + 1], x[X.POS + 2]
     v0, v1, v2 = x[X.VEL], x[X.VEL + 1], x[X.VEL + 2]
@@ -65,18 +83,8 @@ def rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     pa, ps, Ts = prm[P.PA], prm[P.PS], prm[P.TS]
     vdead = prm[P.VDEAD]
     vmin = 0.05 * vdead
-    stroke = prm[P.STROKE]
-    kstop, cstop = prm[P.KSTOP], prm[P.CSTOP]
-    s0, s1, bv = prm[P.S0], prm[P.S1], prm[P.BV]
-    fc0, fcp, fsr = prm[P.FC], prm[P.FCP], prm[P.FSR]
-    inv_vs = 1.0 / prm[P.VS]
-    f0, ks = prm[P.F0], prm[P.KS]
-    r_lam = prm[P.RLAM]
-    pc = port_constants(prm)
-    hA = prm[P.HT] * prm[P.WALLA]
-    Twall = prm[P.TWALL]
     for i in range(6):
-        # the leg: length, unit vector n, moment arm r x n, rate
+        # the leg: length, unit vector n, moment arm r x n (row i of J^T), rate
         px, py, pz = plat[i, 0], plat[i, 1], plat[i, 2]
         rx = R00 * px + R01 * py + R02 * pz
         ry = R10 * px + R11 * py + R12 * pz
@@ -90,62 +98,93 @@ def rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
         j3 = ry * nz - rz * ny
         j4 = rz * nx - rx * nz
         j5 = rx * ny - ry * nx
-        Jt[i, 0] = nx
-        Jt[i, 1] = ny
-        Jt[i, 2] = nz
-        Jt[i, 3] = j3
-        Jt[i, 4] = j4
-        Jt[i, 5] = j5
+        ws[i, 0] = nx
+        ws[i, 1] = ny
+        ws[i, 2] = nz
+        ws[i, 3] = j3
+        ws[i, 4] = j4
+        ws[i, 5] = j5
         l = Li - L0[i]
-        ld = nx * v0 + ny * v1 + nz * v2 + j3 * w0 + j4 * w1 + j5 * w2
-        # the chamber through its valve
-        m_air = x[X.MASS + i]
-        T = x[X.TEMP + i]
+        ws[_L, i] = l
+        ws[_LD, i] = nx * v0 + ny * v1 + nz * v2 + j3 * w0 + j4 * w1 + j5 * w2
+        # the chamber's pressure
         V = vdead + A * l
         if V < vmin:
             V = vmin
-        mR_V = m_air * R_GAS / V
-        p = mR_V * T
-        q, Tq, q_in, q_out = valve_flow(valve[i], p, mR_V, T, ps, pa, Ts, r_lam, pc)
+        mR_V = x[X.MASS + i] * R_GAS / V
+        p = mR_V * x[X.TEMP + i]
+        ws[_MRV, i] = mR_V
+        ws[_P, i] = p
+        ws[_ROUT, i] = (ps if valve[i] > 0 else pa) / p
+    inv_vs = 1.0 / prm[P.VS]
+    for i in range(6):
+        ws[_STR, i] = stribeck(ws[_LD, i], inv_vs)
+    M = prm[P.M]
+    ci = inertia_about_origin(Rt, M, prm[P.COMZ], prm[P.IXX], prm[P.IYY], prm[P.IZZ])
+    F = factor_mass_matrix(ws, prm[P.MROD], M, ci)
+    stroke = prm[P.STROKE]
+    kstop, cstop = prm[P.KSTOP], prm[P.CSTOP]
+    s0, s1, bv = prm[P.S0], prm[P.S1], prm[P.BV]
+    fc0, fcp, fsr = prm[P.FC], prm[P.FCP], prm[P.FSR]
+    f0, ks = prm[P.F0], prm[P.KS]
+    r_lam = prm[P.RLAM]
+    pc = port_constants(prm)
+    hA = prm[P.HT] * prm[P.WALLA]
+    Twall = prm[P.TWALL]
+    jf0 = jf1 = jf2 = jf3 = jf4 = jf5 = 0.0   # J^T f, the leg forces on the platform
+    for i in range(6):
+        l, ld, p = ws[_L, i], ws[_LD, i], ws[_P, i]
+        # the chamber through its valve
+        m_air = x[X.MASS + i]
+        T = x[X.TEMP + i]
+        q, Tq, q_in, q_out = valve_flow(valve[i], p, ws[_ROUT, i], ws[_MRV, i], T, ps, pa, Ts, r_lam, pc)
         out[X.MASS + i] = q
         out[X.TEMP + i] = temperature_rate(q, Tq, T, p, A * ld, m_air, hA, Twall)
         out[X.M_IN + i] = q_in
         out[X.M_OUT + i] = q_out
         # the seal and the stops
-        zd, ff = lugre(ld, x[X.BRISTLE + i], p - pa, fc0, fcp, fsr, inv_vs, s0, s1, bv)
+        zd, ff = lugre(ld, x[X.BRISTLE + i], p - pa, fc0, fcp, fsr, ws[_STR, i], s0, s1, bv)
         out[X.BRISTLE + i] = zd
         fstop = end_stop_force(l, ld, stroke, kstop, cstop)
-        f_leg[i] = A * (p - pa) - (f0 + ks * l) - ff + fstop - flink[i]
+        f = A * (p - pa) - (f0 + ks * l) - ff + fstop - flink[i]
+        jf0 += ws[i, 0] * f
+        jf1 += ws[i, 1] * f
+        jf2 += ws[i, 2] * f
+        jf3 += ws[i, 3] * f
+        jf4 += ws[i, 4] * f
+        jf5 += ws[i, 5] * f
     # the platform
-    M = prm[P.M]
-    ci = inertia_about_origin(Rt, M, prm[P.COMZ], prm[P.IXX], prm[P.IYY], prm[P.IZZ])
-    platform_wrench(Jt, f_leg, M, prm[P.G], ci, w0, w1, w2, W)
+    W0, W1, W2, W3, W4, W5 = platform_wrench((jf0, jf1, jf2, jf3, jf4, jf5), M, prm[P.G], ci, w0, w1, w2)
     fpad = 0.0
     if fing[9] > 0.5:
         fpad, rc0, rc1, rc2 = pad_force(Rt, h0, h1, h2, v0, v1, v2, w0, w1, w2, fing, x[X.FING_S],
                                         x[X.FING_V], prm[P.KPAD], prm[P.K3PAD], prm[P.BPAD])
         d0, d1, d2 = fing[3], fing[4], fing[5]
         Fx, Fy, Fz = fpad * d0, fpad * d1, fpad * d2
-        W[0] += Fx
-        W[1] += Fy
-        W[2] += Fz
-        W[3] += rc1 * Fz - rc2 * Fy
-        W[4] += rc2 * Fx - rc0 * Fz
-        W[5] += rc0 * Fy - rc1 * Fx
+        W0 += Fx
+        W1 += Fy
+        W2 += Fz
+        W3 += rc1 * Fz - rc2 * Fy
+        W4 += rc2 * Fx - rc0 * Fz
+        W5 += rc0 * Fy - rc1 * Fx
         out[X.FING_S] = x[X.FING_V]
         out[X.FING_V] = (fpush - fpad - prm[P.BF] * x[X.FING_V]) / prm[P.MF]
     else:
         out[X.FING_S] = 0.0
         out[X.FING_V] = 0.0
-    solve_accelerations(Jt, prm[P.MROD], M, ci, W, acc)
+    a0, a1, a2, a3, a4, a5 = solve_factored(F, (W0, W1, W2, W3, W4, W5))
     # pose kinematics
-    phid, thetad, psid = rpy_rates(x[X.RPY + 1], x[X.RPY + 2], w0, w1, w2)
+    phid, thetad, psid = rpy_rates(ct, st, cps, sps, w0, w1, w2)
     out[X.POS] = v0
     out[X.POS + 1] = v1
     out[X.POS + 2] = v2
     out[X.RPY] = phid
     out[X.RPY + 1] = thetad
     out[X.RPY + 2] = psid
-    for a in range(6):
-        out[X.VEL + a] = acc[a]
+    out[X.VEL] = a0
+    out[X.VEL + 1] = a1
+    out[X.VEL + 2] = a2
+    out[X.OMEGA] = a3
+    out[X.OMEGA + 1] = a4
+    out[X.OMEGA + 2] = a5
     return fpad
