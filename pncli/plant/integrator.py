@@ -7,18 +7,21 @@ control.  Tolerances and accuracy against the DOP853 reference:
 docs/simulator-performance.md.
 
 The integrator calls the right-hand side at one call site only, so that its body
-(:func:`pncli.plant.rhs.rhs_body`) is inlined once.  Its floating-point flags allow
-reassociation and contraction but keep NaN and Inf semantics (the step-size control
-must see a NaN error estimate as a rejection).
+(:func:`pncli.plant.rhs.rhs_eval`) is inlined once, with the constants that depend on
+the parameters only computed once per period (:func:`pncli.plant.rhs.rhs_constants`)
+and each stage written to one scratch row and copied to its own (a view per stage
+would cost two reference counts).  Its floating-point flags allow reassociation and
+contraction but keep NaN and Inf semantics (the step-size control must see a NaN error
+estimate as a rejection).
 """
 
 import numpy as np
 from numba import njit
 
 from pncli.plant.layout import STATE_SCALE
-from pncli.plant.rhs import rhs_body
+from pncli.plant.rhs import rhs_constants, rhs_eval
 
-__all__ = ["RTOL", "ATOL", "FIRST_STEP_S", "FLAGS", "dp54_period", "eval_at"]
+__all__ = ["RTOL", "ATOL", "FIRST_STEP_S", "FLAGS", "dp54_period", "eval_at", "eval_stage"]
 
 #: Floating-point flags of the integrator (all fast-math flags except nnan and ninf).
 FLAGS = {"nsz", "arcp", "contract", "afn", "reassoc"}
@@ -27,10 +30,16 @@ FLAGS = {"nsz", "arcp", "contract", "afn", "reassoc"}
 @njit(cache=True, fastmath=FLAGS, error_model="numpy", inline="always")
 def eval_at(x, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, out, fl, ws):
     """:func:`~pncli.plant.rhs.rhs` at ``tau`` s into the period (push and link forces linear over the period)."""
+    eval_stage(x, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, rhs_constants(prm), base, plat, L0, fing, out, fl, ws)
+
+
+@njit(cache=True, fastmath=FLAGS, error_model="numpy", inline="always")
+def eval_stage(x, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, cst, base, plat, L0, fing, out, fl, ws):
+    """:func:`eval_at` given ``cst = rhs_constants(prm)``."""
     a = tau / Tp
     for i in range(6):
         fl[i] = fl0[i] + (fl1[i] - fl0[i]) * a
-    rhs_body(x, valve, fp0 + (fp1 - fp0) * a, fl, prm, base, plat, L0, fing, out, ws)
+    rhs_eval(x, valve, fp0 + (fp1 - fp0) * a, fl, prm, cst, base, plat, L0, fing, out, ws)
 
 
 #: Relative tolerance of the Dormand-Prince 5(4) integrator, chosen from the sensors: it keeps
@@ -73,13 +82,15 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
     the period's inputs only.  Finger push and link forces vary linearly across the
     period (``fp0 -> fp1``, ``fl0 -> fl1``).
 
-    ``wk`` (9, n) scratch, ``fl`` (6,) scratch, ``valve`` (6,) int scratch, ``ws`` the
-    :func:`~pncli.plant.rhs.make_workspace` array.  ``stats`` (3,) int accumulates accepted steps,
-    rejected steps and right-hand-side evaluations.  ``open_time`` (6,) receives the
+    ``wk`` (9, n) scratch (the seven stages, the trial state, the stage being
+    evaluated), ``fl`` (6,) scratch, ``valve`` (6,) int scratch, ``ws`` the
+    :func:`~pncli.plant.rhs.make_workspace` array.  ``stats`` (3,) int accumulates
+    accepted steps, rejected steps and right-hand-side evaluations.  ``open_time`` (6,) receives the
     time each valve spent open to supply.  Returns the number of accepted steps.
     """
     n = x.shape[0]
-    k1, k2, k3, k4, k5, k6, k7, xt = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5], wk[6], wk[7]
+    k1, k2, k3, k4, k5, k6, k7, xt, kb = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5], wk[6], wk[7], wk[8]
+    cst = rhs_constants(prm)
     for i in range(6):
         open_time[i] = 0.0
     h = FIRST_STEP_S
@@ -137,7 +148,9 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
                         xt[j] = x[j] + hs * (_B1 * k1[j] + _B3 * k3[j] + _B4 * k4[j] + _B5 * k5[j]
                                              + _B6 * k6[j])
                     tau = t + hs
-                eval_at(xt, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, wk[st], fl, ws)
+                eval_stage(xt, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, cst, base, plat, L0, fing, kb, fl, ws)
+                for j in range(n):
+                    wk[st, j] = kb[j]
                 stats[2] += 1
                 st += 1
             have_k1 = True

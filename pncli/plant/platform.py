@@ -87,8 +87,10 @@ def platform_wrench(JF, M, g, ci, w0, w1, w2):
 def pad_force(Rt, h0, h1, h2, v0, v1, v2, w0, w1, w2, fing, s_f, v_f, kpad, k3pad, bpad):
     """Force of the finger's pad on the shell (N, >= 0) and the contact point relative to the origin.
 
-    ``fing`` (10,) holds the finger's line origin (3, home frame), its inward unit
-    direction ``d`` (3) and the contact point in the platform frame (3); ``s_f``, ``v_f``
+    ``fing`` (the (10,) array or its first nine entries as a tuple: the right-hand side
+    passes a tuple, which carries no reference count) holds the finger's line origin (3,
+    home frame), its inward unit direction ``d`` (3) and the contact point in the platform
+    frame (3); ``s_f``, ``v_f``
     are the finger's position along the line and its velocity.  The pad compresses by
     ``delta = s_f - d . (h + R c_p - p_0)``; ``F = k delta + k3 delta^3 + b delta'`` while
     ``delta > 0``, clipped at zero (the pad only pushes).  Returns ``(F, rc0, rc1, rc2)``.

@@ -30,7 +30,7 @@ from pncli.plant.platform import (factor_mass_matrix, inertia_about_origin, pad_
                                   rotation_from_trig, rpy_rates, solve_factored)
 from pncli.pneumatics import R_GAS
 
-__all__ = ["rhs", "rhs_body", "make_workspace", "WS_ROWS"]
+__all__ = ["rhs", "rhs_body", "rhs_constants", "rhs_eval", "make_workspace", "WS_ROWS"]
 
 # rows of the workspace after J^T's six: per leg, the rod displacement and rate, m R / V,
 # the pressure, the outer-to-chamber pressure ratio of the open port, the Stribeck factor
@@ -69,7 +69,25 @@ def rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
 
     Inlining matters: an ordinary call cost about 0.2 us, more than half the body
     (measured; the reference counting of its ~20 array arguments is the likely cause).
+    :func:`rhs_eval` with the constants of :func:`rhs_constants`.
     """
+    return rhs_eval(x, valve, fpush, flink, prm, rhs_constants(prm), base, plat, L0, fing, out, ws)
+
+
+@njit(inline="always")
+def rhs_constants(prm):
+    """What an evaluation needs that depends on the parameters only: ``(port constants, 1 / v_s)``.
+
+    The ports' constants are those of :func:`~pncli.plant.chamber.port_constants` (six
+    divisions and four square roots); the integrator computes them once per period.
+    """
+    return port_constants(prm), 1.0 / prm[P.VS]
+
+
+@njit(inline="always")
+def rhs_eval(x, valve, fpush, flink, prm, cst, base, plat, L0, fing, out, ws):
+    """:func:`rhs_body` given ``cst = rhs_constants(prm)`` (inlined; the caller's flags)."""
+    pc, inv_vs = cst
     # one sine and cosine per angle, for the rotation and the roll-pitch-yaw rates
     cf, sf = np.cos(x[X.RPY]), np.sin(x[X.RPY])
     ct, st = np.cos(x[X.RPY + 1]), np.sin(x[X.RPY + 1])
@@ -116,7 +134,6 @@ def rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
         ws[_MRV, i] = mR_V
         ws[_P, i] = p
         ws[_ROUT, i] = (ps if valve[i] > 0 else pa) / p
-    inv_vs = 1.0 / prm[P.VS]
     for i in range(6):
         ws[_STR, i] = stribeck(ws[_LD, i], inv_vs)
     M = prm[P.M]
@@ -128,7 +145,6 @@ def rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     fc0, fcp, fsr = prm[P.FC], prm[P.FCP], prm[P.FSR]
     f0, ks = prm[P.F0], prm[P.KS]
     r_lam = prm[P.RLAM]
-    pc = port_constants(prm)
     hA = prm[P.HT] * prm[P.WALLA]
     Twall = prm[P.TWALL]
     jf0 = jf1 = jf2 = jf3 = jf4 = jf5 = 0.0   # J^T f, the leg forces on the platform
@@ -155,23 +171,24 @@ def rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
         jf5 += ws[i, 5] * f
     # the platform
     W0, W1, W2, W3, W4, W5 = platform_wrench((jf0, jf1, jf2, jf3, jf4, jf5), M, prm[P.G], ci, w0, w1, w2)
-    fpad = 0.0
+    # the finger (no array is read or written inside the branch: that would cost reference counts)
+    line = (fing[0], fing[1], fing[2], fing[3], fing[4], fing[5], fing[6], fing[7], fing[8])
+    s_f, v_f = x[X.FING_S], x[X.FING_V]
+    kpad, k3pad, bpad, bf, mf = prm[P.KPAD], prm[P.K3PAD], prm[P.BPAD], prm[P.BF], prm[P.MF]
+    fpad = ds_f = dv_f = 0.0
     if fing[9] > 0.5:
-        fpad, rc0, rc1, rc2 = pad_force(Rt, h0, h1, h2, v0, v1, v2, w0, w1, w2, fing, x[X.FING_S],
-                                        x[X.FING_V], prm[P.KPAD], prm[P.K3PAD], prm[P.BPAD])
-        d0, d1, d2 = fing[3], fing[4], fing[5]
-        Fx, Fy, Fz = fpad * d0, fpad * d1, fpad * d2
+        fpad, rc0, rc1, rc2 = pad_force(Rt, h0, h1, h2, v0, v1, v2, w0, w1, w2, line, s_f, v_f, kpad, k3pad, bpad)
+        Fx, Fy, Fz = fpad * line[3], fpad * line[4], fpad * line[5]
         W0 += Fx
         W1 += Fy
         W2 += Fz
         W3 += rc1 * Fz - rc2 * Fy
         W4 += rc2 * Fx - rc0 * Fz
         W5 += rc0 * Fy - rc1 * Fx
-        out[X.FING_S] = x[X.FING_V]
-        out[X.FING_V] = (fpush - fpad - prm[P.BF] * x[X.FING_V]) / prm[P.MF]
-    else:
-        out[X.FING_S] = 0.0
-        out[X.FING_V] = 0.0
+        ds_f = v_f
+        dv_f = (fpush - fpad - bf * v_f) / mf
+    out[X.FING_S] = ds_f
+    out[X.FING_V] = dv_f
     a0, a1, a2, a3, a4, a5 = solve_factored(F, (W0, W1, W2, W3, W4, W5))
     # pose kinematics
     phid, thetad, psid = rpy_rates(ct, st, cps, sps, w0, w1, w2)
