@@ -66,17 +66,15 @@ def step_period(x, duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s
     nseg = schedule_period(d_out, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_s, ev_n,
                            seg_t, seg_v)
     n = x.shape[0]
-    m_in0 = np.empty(6)
-    m_out0 = np.empty(6)
-    for i in range(6):
-        m_in0[i] = x[X.M_IN + i]
-        m_out0[i] = x[X.M_OUT + i]
+    for i in range(6):   # the port masses at the period start, until the mean flows replace them
+        flows_in[i] = x[X.M_IN + i]
+        flows_out[i] = x[X.M_OUT + i]
     steps = dp54_period(x, nseg, seg_t, seg_v, T, fp0, fp1, fl0, fl1, prm, base, plat, L0, fing,
                         max_step, RTOL, atol, open_time, np.empty((9, n)), np.empty(6),
                         np.empty(6, dtype=np.int64), make_workspace(), stats)
     for i in range(6):
-        flows_in[i] = (x[X.M_IN + i] - m_in0[i]) / T
-        flows_out[i] = (x[X.M_OUT + i] - m_out0[i]) / T
+        flows_in[i] = (x[X.M_IN + i] - flows_in[i]) / T
+        flows_out[i] = (x[X.M_OUT + i] - flows_out[i]) / T
     return steps
 
 

@@ -37,24 +37,23 @@ def schedule_period(duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_
         on = np.floor(d * T / res + 0.5) * res
         if on > T:
             on = T
-        edges_t = np.empty(2)
-        edges_s = np.empty(2, dtype=np.int64)
+        # this period's coil edges (at most two), valve edge time and state
         ne = 0
+        te0 = te1 = 0.0
+        se0 = se1 = 0
         if on > 0.0 and coil_prev[i] == 0:
-            edges_t[ne] = 0.0 + t_on
-            edges_s[ne] = 1
-            ne += 1
+            te0, se0, ne = 0.0 + t_on, 1, 1
         if on <= 0.0 and coil_prev[i] == 1:
-            edges_t[ne] = 0.0 + t_off
-            edges_s[ne] = 0
-            ne += 1
+            te0, se0, ne = 0.0 + t_off, 0, 1
         if 0.0 < on < T:
-            edges_t[ne] = on + t_off
-            edges_s[ne] = 0
+            if ne == 0:
+                te0, se0 = on + t_off, 0
+            else:
+                te1, se1 = on + t_off, 0
             ne += 1
         coil_prev[i] = 1 if on >= T else 0
         for k in range(ne):
-            te, se = edges_t[k], edges_s[k]
+            te, se = (te0, se0) if k == 0 else (te1, se1)
             n_q = ev_n[i]
             if n_q > 0 and te <= ev_t[i, n_q - 1]:
                 ev_n[i] = n_q - 1  # edges cross: the pulse (or gap) is swallowed
@@ -84,13 +83,12 @@ def schedule_period(duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_
     ts = times
     nseg = 0
     seg_t[0] = 0.0
-    cur = valve_now.copy()
     prev_t = 0.0
     for j in range(nt + 1):
         tb = ts[j] if j < nt else T
         if tb > prev_t + 1e-12:
             for i in range(6):
-                seg_v[nseg, i] = cur[i]
+                seg_v[nseg, i] = valve_now[i]
             seg_t[nseg + 1] = tb
             nseg += 1
             prev_t = tb
@@ -99,7 +97,7 @@ def schedule_period(duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_
                 # apply every queued edge of leg i at time <= tb
                 kk = 0
                 while kk < ev_n[i] and ev_t[i, kk] <= tb + 1e-12:
-                    cur[i] = ev_s[i, kk]
+                    valve_now[i] = ev_s[i, kk]   # valve_now advances with the segments
                     kk += 1
                 if kk > 0:
                     for m in range(kk, ev_n[i]):
@@ -107,7 +105,6 @@ def schedule_period(duties, T, t_on, t_off, res, coil_prev, valve_now, ev_t, ev_
                         ev_s[i, m - kk] = ev_s[i, m]
                     ev_n[i] -= kk
     for i in range(6):
-        valve_now[i] = cur[i]
         for k in range(ev_n[i]):
             ev_t[i, k] -= T
     return nseg
