@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from numba import njit
 
 from pncli.errors import SimulationDiverged
 from pncli.kinematics._kernels import rot_rpy
@@ -23,6 +24,15 @@ from pncli.plant.sensors import SensorModel
 from pncli.plant.truth import truth_rows
 
 __all__ = ["SimulatedRig", "FingerContact", "shell_normal", "warm_up"]
+
+
+@njit(cache=True)
+def _all_finite(x):
+    """True if no entry of ``x`` is NaN or infinite (``np.isfinite(x).all()`` costs 2 us, 4 % of a period)."""
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return False
+    return True
 
 
 def shell_normal(alpha_rad: float, beta_rad: float) -> np.ndarray:
@@ -188,13 +198,14 @@ class SimulatedRig:
         if stats is None:  # accepted steps, rejected steps, rhs evaluations (since creation)
             stats = self.integrator_stats = np.zeros(3, dtype=np.int64)
         # one compiled call: duty clipping, valve schedule, Dormand-Prince 5(4) over the
-        # period split at the valve switching instants, mean port flows
+        # period split at the valve switching instants, mean port flows (it reads the link
+        # forces only, so their read-only form serves)
         try:
             self.rk4_steps += core.step_period(
                 self.x, np.ascontiguousarray(duties, dtype=float).reshape(6), T, v.opening_delay_s,
                 v.closing_delay_s, v.pwm_resolution_s, self._coil_prev, self._valve_now, self._ev_t,
                 self._ev_s, self._ev_n, self._seg_t, self._seg_v, self._push(t0), self._push(t0 + T),
-                self._flink(t0), self._flink(t0 + T), self.prm, self._base, self._plat, self._L0,
+                self._flink_in(t0), self._flink_in(t0 + T), self.prm, self._base, self._plat, self._L0,
                 self._fing, self.rig.integrator.max_step_s, core.ATOL, self._open_time, d, flows_in,
                 flows_out, stats)
         except RuntimeError as exc:   # the integrator gave up (NaN or a blow-up): not a bug to show
@@ -204,7 +215,7 @@ class SimulatedRig:
         self._flows_out = flows_out
         self._last_duties = d
         self.k += 1
-        if not np.isfinite(self.x).all():
+        if not _all_finite(self.x):
             bad = [i for i in range(self.x.size) if not np.isfinite(self.x[i])]
             raise SimulationDiverged(f"the simulated rig diverged at t = {self.t_s:.3f} s (state entries "
                                      f"{bad[:6]} not finite): stopped for safety, valves vented")
