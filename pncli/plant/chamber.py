@@ -18,7 +18,7 @@ from numba import njit
 from pncli.plant.layout import P
 from pncli.pneumatics import CP, CV, R_GAS, RHO0, T0, iso6358_flow, orifice_flow
 
-__all__ = ["chamber_rates", "port_constants", "valve_flow", "temperature_rate"]
+__all__ = ["chamber_rates", "port_constants", "valve_flow", "temperature_rate", "chamber_flows"]
 
 
 @njit(cache=True)
@@ -120,3 +120,10 @@ def temperature_rate(q, Tq, T, p, Vdot, m_air, hA, Twall):
     else:
         e_in = q * R_GAS * T
     return (e_in - p * Vdot + Qw) / (m_air * CV)
+
+
+@njit(inline="always")
+def chamber_flows(is_open, p, r_out, mR_V, T, m_air, Vdot, ps, pa, Ts, r_lam, pc, hA, Twall):
+    """:func:`valve_flow` and :func:`temperature_rate` of one chamber: ``(q, dT/dt, q_in_supply, q_out_exhaust)``."""
+    q, Tq, q_in, q_out = valve_flow(is_open, p, r_out, mR_V, T, ps, pa, Ts, r_lam, pc)
+    return q, temperature_rate(q, Tq, T, p, Vdot, m_air, hA, Twall), q_in, q_out

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from pncli.plant.layout import STATE_SCALE
-from pncli.plant.rhs import rhs_constants, rhs_eval
+from pncli.plant.rhs import rhs_constants, rhs_eval, valve_switch
 
 __all__ = ["RTOL", "ATOL", "FIRST_STEP_S", "FLAGS", "dp54_period", "eval_at", "eval_stage"]
 
@@ -80,13 +80,16 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
     <= 1) with PI step-size control, at most ``max_step``.  The step restarts at
     ``min(FIRST_STEP_S, max_step)`` every period, so the result depends on the state and
     the period's inputs only.  Finger push and link forces vary linearly across the
-    period (``fp0 -> fp1``, ``fl0 -> fl1``).
+    period (``fp0 -> fp1``, ``fl0 -> fl1``).  At a valve edge inside the period the
+    first stage is the last step's final one with the switched chambers' flows computed
+    again (:func:`~pncli.plant.rhs.valve_switch`), not a whole evaluation.
 
     ``wk`` (9, n) scratch (the seven stages, the trial state, the stage being
     evaluated), ``fl`` (6,) scratch, ``valve`` (6,) int scratch, ``ws`` the
     :func:`~pncli.plant.rhs.make_workspace` array.  ``stats`` (3,) int accumulates
-    accepted steps, rejected steps and right-hand-side evaluations.  ``open_time`` (6,) receives the
-    time each valve spent open to supply.  Returns the number of accepted steps.
+    accepted steps, rejected steps and right-hand-side evaluations (whole ones).
+    ``open_time`` (6,) receives the time each valve spent open to supply.  Returns the
+    number of accepted steps.
     """
     n = x.shape[0]
     k1, k2, k3, k4, k5, k6, k7, xt, kb = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5], wk[6], wk[7], wk[8]
@@ -98,14 +101,21 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
         h = max_step
     err_old = 1e-4
     accepted = 0
+    have_k1 = False
     for s in range(nseg):
         t = seg_t[s]
         tb = seg_t[s + 1]
+        switched = 0
         for i in range(6):
+            if have_k1 and seg_v[s, i] != valve[i]:
+                switched |= 1 << i
             valve[i] = seg_v[s, i]
             if valve[i] > 0:
                 open_time[i] += tb - t
-        have_k1 = False      # new valve state: the first stage of the last step is stale
+        if have_k1 and switched != 0:
+            # a valve edge: the first stage of the next step is the last one's final stage
+            # but for the switched chambers' flows (the workspace holds that evaluation)
+            valve_switch(x, valve, switched, prm, cst, k1, ws)
         rejected = False
         while tb - t > 1e-13:
             rest = tb - t

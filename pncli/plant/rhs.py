@@ -23,14 +23,14 @@ reference count (docs/simulator-performance.md).
 import numpy as np
 from numba import njit
 
-from pncli.plant.chamber import port_constants, temperature_rate, valve_flow
+from pncli.plant.chamber import chamber_flows, port_constants
 from pncli.plant.friction import end_stop_force, lugre, stribeck
 from pncli.plant.layout import P, X
 from pncli.plant.platform import (factor_mass_matrix, inertia_about_origin, pad_force, platform_wrench,
                                   rotation_from_trig, rpy_rates, solve_factored)
 from pncli.pneumatics import R_GAS
 
-__all__ = ["rhs", "rhs_body", "rhs_constants", "rhs_eval", "make_workspace", "WS_ROWS"]
+__all__ = ["rhs", "rhs_body", "rhs_constants", "rhs_eval", "valve_switch", "make_workspace", "WS_ROWS"]
 
 # rows of the workspace after J^T's six: per leg, the rod displacement and rate, m R / V,
 # the pressure, the outer-to-chamber pressure ratio of the open port, the Stribeck factor
@@ -151,11 +151,10 @@ def rhs_eval(x, valve, fpush, flink, prm, cst, base, plat, L0, fing, out, ws):
     for i in range(6):
         l, ld, p = ws[_L, i], ws[_LD, i], ws[_P, i]
         # the chamber through its valve
-        m_air = x[X.MASS + i]
-        T = x[X.TEMP + i]
-        q, Tq, q_in, q_out = valve_flow(valve[i], p, ws[_ROUT, i], ws[_MRV, i], T, ps, pa, Ts, r_lam, pc)
+        q, dT, q_in, q_out = chamber_flows(valve[i], p, ws[_ROUT, i], ws[_MRV, i], x[X.TEMP + i], x[X.MASS + i],
+                                           A * ld, ps, pa, Ts, r_lam, pc, hA, Twall)
         out[X.MASS + i] = q
-        out[X.TEMP + i] = temperature_rate(q, Tq, T, p, A * ld, m_air, hA, Twall)
+        out[X.TEMP + i] = dT
         out[X.M_IN + i] = q_in
         out[X.M_OUT + i] = q_out
         # the seal and the stops
@@ -205,3 +204,30 @@ def rhs_eval(x, valve, fpush, flink, prm, cst, base, plat, L0, fing, out, ws):
     out[X.OMEGA + 1] = a4
     out[X.OMEGA + 2] = a5
     return fpad
+
+
+@njit(inline="always")
+def valve_switch(x, valve, switched, prm, cst, out, ws):
+    """The derivative ``out`` at ``x`` after the valves of bit mask ``switched`` changed (inlined).
+
+    ``out`` and ``ws`` must hold the last evaluation (:func:`rhs_eval`), at this ``x``.  A
+    valve changes nothing but its chamber's port flows and temperature rate, so only
+    those are computed again, by the same code, for the chambers whose valve switched
+    (``valve`` is the new state); the integrator uses it at a valve edge inside a period
+    instead of a whole evaluation.
+    """
+    pc = cst[0]
+    A = prm[P.AREA]
+    pa, ps, Ts, r_lam = prm[P.PA], prm[P.PS], prm[P.TS], prm[P.RLAM]
+    hA = prm[P.HT] * prm[P.WALLA]
+    Twall = prm[P.TWALL]
+    for i in range(6):
+        if (switched >> i) & 1:
+            p = ws[_P, i]
+            ws[_ROUT, i] = (ps if valve[i] > 0 else pa) / p
+            q, dT, q_in, q_out = chamber_flows(valve[i], p, ws[_ROUT, i], ws[_MRV, i], x[X.TEMP + i],
+                                               x[X.MASS + i], A * ws[_LD, i], ps, pa, Ts, r_lam, pc, hA, Twall)
+            out[X.MASS + i] = q
+            out[X.TEMP + i] = dT
+            out[X.M_IN + i] = q_in
+            out[X.M_OUT + i] = q_out
