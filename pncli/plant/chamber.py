@@ -82,16 +82,13 @@ def port_constants(prm):
 
 
 @njit(inline="always")
-def valve_flow(is_open, p, r_out, mR_V, T, ps, pa, Ts, r_lam, pc):
+def valve_flow(is_open, p, mR_V, T, ps, pa, Ts, r_lam, pc):
     """Mass flow into one chamber at pressure ``p = mR_V T`` (as :func:`chamber_rates`).
 
-    ``r_out`` is the ratio of the open port's outer pressure to the chamber's (``ps / p``
-    open, ``pa / p`` vented), used where the chamber blows out through it; the caller
-    divides for all chambers at once.  ``pc`` is the tuple of :func:`port_constants`.
-    The flow out of the chamber is choked at ``C rho0 p sqrt(T0 / T) = C rho0 (m R / V)
-    sqrt(T0 T)``.  Returns ``(q, T_q, q_in_supply, q_out_exhaust)``: the net inflow
-    (kg/s), the temperature of the gas that flows, and the flows through the supply and
-    exhaust ports.
+    ``pc`` is the tuple of :func:`port_constants`.  The flow out of the chamber is choked
+    at ``C rho0 p sqrt(T0 / T) = C rho0 (m R / V) sqrt(T0 T)``.  Returns ``(q, T_q,
+    q_in_supply, q_out_exhaust)``: the net inflow (kg/s), the temperature of the gas
+    that flows, and the flows through the supply and exhaust ports.
     """
     bs, be, inv_1mbs, inv_1mbe, klam_s, klam_e, crho_s, crho_e, inv_ps, inv_pa, qc_supply, qc_atm = pc
     if is_open > 0:
@@ -99,11 +96,11 @@ def valve_flow(is_open, p, r_out, mR_V, T, ps, pa, Ts, r_lam, pc):
             q = orifice_flow(ps, p * inv_ps, qc_supply, bs, inv_1mbs, klam_s, r_lam)
             Tq = Ts
         else:
-            q = -orifice_flow(p, r_out, crho_s * mR_V * np.sqrt(T0 * T), bs, inv_1mbs, klam_s, r_lam)
+            q = -orifice_flow(p, ps / p, crho_s * mR_V * np.sqrt(T0 * T), bs, inv_1mbs, klam_s, r_lam)
             Tq = T
         return q, Tq, q, 0.0
     if p >= pa:
-        q = -orifice_flow(p, r_out, crho_e * mR_V * np.sqrt(T0 * T), be, inv_1mbe, klam_e, r_lam)
+        q = -orifice_flow(p, pa / p, crho_e * mR_V * np.sqrt(T0 * T), be, inv_1mbe, klam_e, r_lam)
         Tq = T
     else:
         q = orifice_flow(pa, p * inv_pa, qc_atm, be, inv_1mbe, klam_e, r_lam)
@@ -123,7 +120,7 @@ def temperature_rate(q, Tq, T, p, Vdot, m_air, hA, Twall):
 
 
 @njit(inline="always")
-def chamber_flows(is_open, p, r_out, mR_V, T, m_air, Vdot, ps, pa, Ts, r_lam, pc, hA, Twall):
+def chamber_flows(is_open, p, mR_V, T, m_air, Vdot, ps, pa, Ts, r_lam, pc, hA, Twall):
     """:func:`valve_flow` and :func:`temperature_rate` of one chamber: ``(q, dT/dt, q_in_supply, q_out_exhaust)``."""
-    q, Tq, q_in, q_out = valve_flow(is_open, p, r_out, mR_V, T, ps, pa, Ts, r_lam, pc)
+    q, Tq, q_in, q_out = valve_flow(is_open, p, mR_V, T, ps, pa, Ts, r_lam, pc)
     return q, temperature_rate(q, Tq, T, p, Vdot, m_air, hA, Twall), q_in, q_out

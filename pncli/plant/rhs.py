@@ -33,10 +33,10 @@ from pncli.pneumatics import R_GAS
 __all__ = ["rhs", "rhs_body", "rhs_constants", "rhs_eval", "valve_switch", "make_workspace", "WS_ROWS"]
 
 # rows of the workspace after J^T's six: per leg, the rod displacement and rate, m R / V,
-# the pressure, the outer-to-chamber pressure ratio of the open port, the Stribeck factor
-_L, _LD, _MRV, _P, _ROUT, _STR = 6, 7, 8, 9, 10, 11
+# the pressure, the Stribeck factor
+_L, _LD, _MRV, _P, _STR = 6, 7, 8, 9, 10
 #: Rows of the workspace array.
-WS_ROWS = 12
+WS_ROWS = 11
 
 
 @njit(cache=True)
@@ -133,7 +133,6 @@ def rhs_eval(x, valve, fpush, flink, prm, cst, base, plat, L0, fing, out, ws):
         p = mR_V * x[X.TEMP + i]
         ws[_MRV, i] = mR_V
         ws[_P, i] = p
-        ws[_ROUT, i] = (ps if valve[i] > 0 else pa) / p
     for i in range(6):
         ws[_STR, i] = stribeck(ws[_LD, i], inv_vs)
     M = prm[P.M]
@@ -151,8 +150,8 @@ def rhs_eval(x, valve, fpush, flink, prm, cst, base, plat, L0, fing, out, ws):
     for i in range(6):
         l, ld, p = ws[_L, i], ws[_LD, i], ws[_P, i]
         # the chamber through its valve
-        q, dT, q_in, q_out = chamber_flows(valve[i], p, ws[_ROUT, i], ws[_MRV, i], x[X.TEMP + i], x[X.MASS + i],
-                                           A * ld, ps, pa, Ts, r_lam, pc, hA, Twall)
+        q, dT, q_in, q_out = chamber_flows(valve[i], p, ws[_MRV, i], x[X.TEMP + i], x[X.MASS + i], A * ld,
+                                           ps, pa, Ts, r_lam, pc, hA, Twall)
         out[X.MASS + i] = q
         out[X.TEMP + i] = dT
         out[X.M_IN + i] = q_in
@@ -223,10 +222,8 @@ def valve_switch(x, valve, switched, prm, cst, out, ws):
     Twall = prm[P.TWALL]
     for i in range(6):
         if (switched >> i) & 1:
-            p = ws[_P, i]
-            ws[_ROUT, i] = (ps if valve[i] > 0 else pa) / p
-            q, dT, q_in, q_out = chamber_flows(valve[i], p, ws[_ROUT, i], ws[_MRV, i], x[X.TEMP + i],
-                                               x[X.MASS + i], A * ws[_LD, i], ps, pa, Ts, r_lam, pc, hA, Twall)
+            q, dT, q_in, q_out = chamber_flows(valve[i], ws[_P, i], ws[_MRV, i], x[X.TEMP + i], x[X.MASS + i],
+                                               A * ws[_LD, i], ps, pa, Ts, r_lam, pc, hA, Twall)
             out[X.MASS + i] = q
             out[X.TEMP + i] = dT
             out[X.M_IN + i] = q_in
