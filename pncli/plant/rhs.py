@@ -33,10 +33,10 @@ from pncli.pneumatics import R_GAS
 __all__ = ["rhs", "rhs_body", "rhs_constants", "rhs_eval", "valve_switch", "make_workspace", "WS_ROWS"]
 
 # rows of the workspace after J^T's six: per leg, the rod displacement and rate, m R / V,
-# the pressure, the Stribeck factor
-_L, _LD, _MRV, _P, _STR = 6, 7, 8, 9, 10
+# the pressure, the Stribeck factor, the axial force
+_L, _LD, _MRV, _P, _STR, _F = 6, 7, 8, 9, 10, 11
 #: Rows of the workspace array.
-WS_ROWS = 11
+WS_ROWS = 12
 
 
 @njit(cache=True)
@@ -146,7 +146,6 @@ def rhs_eval(x, valve, fpush, flink, prm, cst, base, plat, L0, fing, out, ws):
     r_lam = prm[P.RLAM]
     hA = prm[P.HT] * prm[P.WALLA]
     Twall = prm[P.TWALL]
-    jf0 = jf1 = jf2 = jf3 = jf4 = jf5 = 0.0   # J^T f, the leg forces on the platform
     for i in range(6):
         l, ld, p = ws[_L, i], ws[_LD, i], ws[_P, i]
         # the chamber through its valve
@@ -160,13 +159,22 @@ def rhs_eval(x, valve, fpush, flink, prm, cst, base, plat, L0, fing, out, ws):
         zd, ff = lugre(ld, x[X.BRISTLE + i], p - pa, fc0, fcp, fsr, ws[_STR, i], s0, s1, bv)
         out[X.BRISTLE + i] = zd
         fstop = end_stop_force(l, ld, stroke, kstop, cstop)
-        f = A * (p - pa) - (f0 + ks * l) - ff + fstop - flink[i]
-        jf0 += ws[i, 0] * f
-        jf1 += ws[i, 1] * f
-        jf2 += ws[i, 2] * f
-        jf3 += ws[i, 3] * f
-        jf4 += ws[i, 4] * f
-        jf5 += ws[i, 5] * f
+        ws[_F, i] = A * (p - pa) - (f0 + ks * l) - ff + fstop - flink[i]
+    # J^T f, the leg forces on the platform, one component at a time (out of the loop above:
+    # six sums carried through it slowed it by 6 %)
+    jf0 = jf1 = jf2 = jf3 = jf4 = jf5 = 0.0
+    for i in range(6):
+        jf0 += ws[i, 0] * ws[_F, i]
+    for i in range(6):
+        jf1 += ws[i, 1] * ws[_F, i]
+    for i in range(6):
+        jf2 += ws[i, 2] * ws[_F, i]
+    for i in range(6):
+        jf3 += ws[i, 3] * ws[_F, i]
+    for i in range(6):
+        jf4 += ws[i, 4] * ws[_F, i]
+    for i in range(6):
+        jf5 += ws[i, 5] * ws[_F, i]
     # the platform
     W0, W1, W2, W3, W4, W5 = platform_wrench((jf0, jf1, jf2, jf3, jf4, jf5), M, prm[P.G], ci, w0, w1, w2)
     # the finger (no array is read or written inside the branch: that would cost reference counts)
