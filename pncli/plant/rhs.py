@@ -1,7 +1,7 @@
 """The plant's right-hand side: ``dx/dt`` of the 44-state model (layout: :mod:`pncli.plant.layout`).
 
 Per leg: the leg's length and rate from the pose (``leg_vectors`` and ``twist_jacobian``
-of :mod:`pncli.kinematics._kernels`, one leg at a time), the chamber's mass and energy
+of :mod:`pncli.kinematics._kernels`, written out per leg), the chamber's mass and energy
 balance through its valve (:mod:`pncli.plant.chamber`), the seal's LuGre friction and
 the end stops (:mod:`pncli.plant.friction`), and the axial leg force.  Then the platform
 (:mod:`pncli.plant.platform`): the wrench, the finger's pad, the mass matrix solved for
@@ -17,7 +17,8 @@ passes live in the workspace (:func:`make_workspace`), so an evaluation touches 
 reference count (docs/simulator-performance.md).
 
 :func:`rhs` is the callable form (Python, the reference integrator, tests);
-:func:`rhs_body` is inlined (numba IR) into the integrator's single call site.
+:func:`rhs_body` is inlined (numba IR) into its callers, :func:`rhs_eval` (the same with the
+parameter-only constants given) into the integrator's single call site.
 """
 
 import numpy as np
