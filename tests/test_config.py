@@ -54,3 +54,23 @@ def test_rig_owner_file_replaces_the_default(tmp_path):
     p = write_variant(tmp_path, "bore_m = { value = 0.010", "bore_m = { value = 0.012")
     r = load_rig(p)
     assert math.isclose(r.cylinder.area_m2, math.pi * 0.012 ** 2 / 4)
+
+
+def test_numba_cache_folder_follows_the_kernels_sources(tmp_path):
+    """numba checks a cached kernel against its own file only: the cache folder is keyed by every
+    kernel file, so an edit of a callee's file cannot leave its caller's entry stale."""
+    from pncli import numba_cache_dir
+    (tmp_path / "plant").mkdir()
+    kern = tmp_path / "plant" / "core.py"
+    kern.write_text("from numba import njit\n\n@njit(cache=True)\ndef f(x):\n    return x + 1\n")
+    other = tmp_path / "cli.py"
+    other.write_text("print('no kernel')\n")
+    base = tmp_path / "cache"
+    d0 = numba_cache_dir(tmp_path, base)
+    assert d0.startswith(str(base)) and d0 != str(base)
+    other.write_text("print('still no kernel')\n")
+    assert numba_cache_dir(tmp_path, base) == d0                   # not a kernel file
+    kern.write_text(kern.read_text().replace("x + 1", "x + 2"))
+    d1 = numba_cache_dir(tmp_path, base)
+    assert d1 != d0                                                  # a kernel changed: a new folder
+    assert numba_cache_dir(tmp_path, d1) == d1                       # a child process keeps it
