@@ -33,11 +33,11 @@ def serving(emulator_cls, device, mode="lockstep", plan=None, tcp=False, **kw):
 
 
 def long_open_loop(folder) -> str:
-    """An open-loop experiment file of 900 s of device time (a few s of wall time): a run that is
+    """An open-loop experiment file of 600 s of device time (the bound) (a few s of wall time): a run that is
     surely still ticking when a test signals it (a step response now ends in a third of a second)."""
     from pncli.experiments.base import experiments_dir
-    text = (experiments_dir() / "open-loop.toml").read_text().replace("duration_s = 4.5", "duration_s = 900.0")
-    assert "duration_s = 900.0" in text
+    text = (experiments_dir() / "open-loop.toml").read_text().replace("duration_s = 4.5", "duration_s = 600.0")
+    assert "duration_s = 600.0" in text
     path = folder / "long-open-loop.toml"
     path.write_text(text)
     return str(path)
