@@ -305,7 +305,11 @@ def _figure(table: pd.DataFrame, names, out: Path, experiment: str):
         return None
     if len(names) == 1:
         x = names[0]
-        fig, axs = new_figure(len(cols), 1, w=6.0, h_per_row=1.5, sharex=True)
+        # a fixed layout: the constrained one took half of the figure's 1.6 s, the serial end of every sweep
+        rows = len(cols)
+        fig, axs = new_figure(rows, 1, w=6.0, h_per_row=1.5, sharex=True, layout=None)
+        height = max(2.4, 1.5 * rows)
+        fig.subplots_adjust(left=0.2, right=0.97, top=1 - 0.6 / height, bottom=0.5 / height, hspace=0.3)
         ok = table["status"] == "completed"
         for ax, c in zip(axs[:, 0], cols):
             ax.plot(table[x][ok], table[c][ok], "o-", ms=4)
