@@ -317,7 +317,7 @@ def measure_replay(ticks: int = 1000, repeats: int = 7) -> dict:
         session.first()
         session.run(ticks, lambda t: np.array([0.0, 0.0, 2e-3 * min(t, 1.0), 0.0, 0.0, 0.0]))
     meta = record_metadata(rig)
-    from pncli.experiments.session import _TICK
+    from pncli.experiments.session import TICK_MESSAGES as _TICK
     per_tick = []
     with tempfile.TemporaryDirectory() as d:
         for r in range(repeats + 1):   # the first: caches, the kernel loaded

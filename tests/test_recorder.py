@@ -632,7 +632,7 @@ def test_rerun_converts_every_topic(tmp_path):
 # -- the batched tick writer (pncli.recorder.batch) and the streaming reader ------------
 
 def _tick_values(rng, i):
-    """One tick of the session's messages (``pncli.experiments.session._TICK``), with the
+    """One tick of the session's messages (``pncli.experiments.session.TICK_MESSAGES``), with the
     varints crossing their one-byte limits, an applied_seq of -1 and an infinite angle."""
     ctrl = tuple(rng.normal(size=6) for _ in range(7)) + (int(rng.integers(0, 40)), float(rng.normal()))
     h = np.array([0, 0, 0, np.inf, 0, 0.0]) if i == 5 else rng.normal(size=6)
@@ -646,7 +646,7 @@ def test_batched_ticks_are_the_bytes_of_the_per_message_encoder(tmp_path):
     """A batch of ticks (numba kernel) gives exactly the bytes, log times and order the
     per-message encoder of pncli.recorder.wire gives; messages logged between ticks follow
     the tick they came after; a tick of unusual values (a list, None) takes the checked path."""
-    from pncli.experiments.session import _TICK
+    from pncli.experiments.session import TICK_MESSAGES as _TICK
     from pncli.recorder import wire
     from pncli.recorder.scan import scan
     from pncli.recorder.writer import CODECS

@@ -34,7 +34,7 @@ from pncli.errors import RecordWriteFailed, RunAborted, signals_deferred
 from pncli.experiments.sim_block import NON_FINITE_READING, OK, OUTSIDE_STROKE, BlockOutput, SimBlockRunner
 from pncli.samples import SensorSample
 
-__all__ = ["Session"]
+__all__ = ["Session", "TICK_MESSAGES", "block_values", "BLOCK_TICKS"]
 
 #: The fields a tick records, by topic, in the order the session gives them; each is
 #: the attribute of the same name of the controller's output (after ``h_ref``, the
@@ -51,8 +51,8 @@ _TRUTH = {
     "/truth/external": ("finger_force_N", "contact_point_m", "link_force_N"),
 }
 #: The messages of a tick, logged in one call (:meth:`~pncli.recorder.Recorder.tick_writer`).
-_TICK = (("/controller", ("h_ref", *_CONTROLLER)), ("/tf", ("h",)), ("/sensors", _SENSORS),
-         ("/command", _COMMAND), *_TRUTH.items())
+TICK_MESSAGES = (("/controller", ("h_ref", *_CONTROLLER)), ("/tf", ("h",)), ("/sensors", _SENSORS),
+                 ("/command", _COMMAND), *_TRUTH.items())
 _controller_values, _sensor_values = attrgetter(*_CONTROLLER), attrgetter(*_SENSORS)
 _command_values = attrgetter(*_COMMAND)
 _truth_pose, _truth_legs, _truth_external = (itemgetter(*names) for names in _TRUTH.values())
@@ -66,8 +66,8 @@ def _guard_error(status: int, t_s: float) -> RunAborted:
     return RunAborted(f"{_GUARDS[status]} at t = {t_s:.2f} s: valves vented")
 
 
-def _block_values(out: BlockOutput, h_ref: np.ndarray | None) -> tuple:
-    """The values of a block's ticks for the block writer, in :data:`_TICK`'s order and names
+def block_values(out: BlockOutput, h_ref: np.ndarray | None) -> tuple:
+    """The values of a block's ticks for the block writer, in :data:`TICK_MESSAGES`'s order and names
     (``h_ref`` None: open loop, no controller and no pose)."""
     c, tr, n = out.controller, out.truth, out.ticks
     h = c[:, CK.OUT_H]
@@ -123,7 +123,7 @@ class Session:
         #: A live view (:class:`pncli.recorder.live.LiveView`) fed every tick, or None.
         self.viewer = viewer
         self.wall_control_s = 0.0
-        self._log = recorder.tick_writer(_TICK)
+        self._log = recorder.tick_writer(TICK_MESSAGES)
         self._log_block = getattr(self._log, "block", None)   # the same ticks, a block at a time
         self._block_runner: SimBlockRunner | None = None
 
@@ -239,7 +239,7 @@ class Session:
                     self.wall_control_s += time.perf_counter() - c0
                 done = out.ticks
                 if done:
-                    self._log_block(np.array(t[:done]), *_block_values(out, None if h_ref is None else h_ref[:done]))
+                    self._log_block(np.array(t[:done]), *block_values(out, None if h_ref is None else h_ref[:done]))
             self.exchanges += done
             if self.progress is not None and done:
                 self.progress(done)

@@ -26,7 +26,9 @@ import numpy as np
 from pncli.backends.sim import SimBackend
 from pncli.control.params import load_controller
 from pncli.control.position import PositionController
-from pncli.experiments.session import Session
+from pncli.control.kernels import N_OUT
+from pncli.experiments.session import TICK_MESSAGES, Session, block_values
+from pncli.experiments.sim_block import BlockOutput
 from pncli.experiments.signals import Terminated
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant.params import load_rig
@@ -63,6 +65,20 @@ def _warm_controller() -> None:
         ctl.step(rest, np.zeros(6))
 
 
+def _warm_recorder() -> None:
+    """Compile (or load) the recorder's batch kernel: a block of ticks of zeros, recorded and flushed."""
+    n = 4
+    z6 = np.zeros((n, 6))
+    out = BlockOutput(ticks=n, status=0, controller=np.zeros((n, N_OUT, 6)), fk=np.zeros((n, 2)),
+                      seq=np.arange(n, dtype=np.int64), applied_seq=np.arange(n, dtype=np.int64) - 1, rod_m=z6,
+                      pressure_Pa=z6, force_N=np.zeros(n), duties=z6, truth=np.zeros((n, 10, 6)),
+                      finger_force_N=np.zeros(n), contact_point_m=np.zeros((n, 3)), link_force_N=z6, fk_failure=(0, 0.0))
+    with tempfile.TemporaryDirectory() as d, Recorder(Path(d) / "warm-up.mcap", {}) as rec:
+        write = rec.tick_writer(TICK_MESSAGES)
+        write.block(np.arange(n) * 0.01, *block_values(out, z6))
+        rec.flush()
+
+
 def warm_up() -> None:
     """Compile, or load from numba's cache, the kernels a run uses, in this process.
 
@@ -71,8 +87,9 @@ def warm_up() -> None:
     before the workers are forked, so that they start with every kernel compiled: on an
     empty cache the compilation is done once, not once per worker at the same time.  With
     two cores the plant (the longest compile) is compiled in a child process while this
-    one compiles the controller, both into numba's cache, from which the ticks then load
-    them (the block, which calls both, is compiled last).  Never raises.
+    one compiles the controller and the recorder's kernel, all into numba's cache, from which
+    the ticks then load them (the block, which calls the plant and the controller, is compiled
+    last).  Never raises.
     """
     try:
         child = None
@@ -81,6 +98,7 @@ def warm_up() -> None:
             child.start()
         try:
             _warm_controller()
+            _warm_recorder()
         finally:
             if child is not None:
                 child.join()
