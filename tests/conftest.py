@@ -1,9 +1,15 @@
 import os
+import signal
 
 import numpy as np
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+# A suite started as a background job (`cmd &` in a script) inherits SIGINT ignored (POSIX), and
+# so would every run it starts: the tests that send SIGINT need Python's Ctrl-C back.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")

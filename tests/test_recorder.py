@@ -381,20 +381,31 @@ def test_sigint_never_tears_a_message_write(tmp_path):
     and writes one of many small chunks) never leaves a half-written message: the
     finalised record decodes completely and holds every message whose ``log`` returned,
     plus at most the one being logged, in order; the summary counts agree."""
-    old = signal.signal(signal.SIGALRM, lambda *a: os.kill(os.getpid(), signal.SIGINT))
+    armed = [False]
+
+    def alarm(*_a):
+        if armed[0]:
+            os.kill(os.getpid(), signal.SIGINT)
+    old = signal.signal(signal.SIGALRM, alarm)
     try:
         for trial, delay in enumerate(np.linspace(0.003, 0.04, 10)):
             path = tmp_path / f"int{trial}.mcap"
             done = {"/events": 0, "/tf": 0}
             with pytest.raises(KeyboardInterrupt):
-                with Recorder(path, {}, chunk_size=2048) as rec:
-                    signal.setitimer(signal.ITIMER_REAL, delay)
-                    for k in range(10 ** 7):
-                        rec.log("/events", k * 0.01, text=str(k))
-                        done["/events"] += 1
-                        rec.log_pose(k * 0.01, np.full(6, k * 1e-3))
-                        done["/tf"] += 1
-            signal.setitimer(signal.ITIMER_REAL, 0)
+                try:
+                    with Recorder(path, {}, chunk_size=2048) as rec:
+                        armed[0] = True
+                        # again every 50 ms: a KeyboardInterrupt that Python drops (raised inside a
+                        # finaliser the garbage collector runs) would leave the loop running
+                        signal.setitimer(signal.ITIMER_REAL, delay, 0.05)
+                        for k in range(10 ** 7):
+                            rec.log("/events", k * 0.01, text=str(k))
+                            done["/events"] += 1
+                            rec.log_pose(k * 0.01, np.full(6, k * 1e-3))
+                            done["/tf"] += 1
+                finally:
+                    armed[0] = False
+                    signal.setitimer(signal.ITIMER_REAL, 0)
             with open(path, "rb") as f:
                 reader = make_reader(f, decoder_factories=[DecoderFactory()])
                 stats = reader.get_summary().statistics
