@@ -6,9 +6,10 @@ sample, steps the controller, sends the duties, and records sensors, command,
 controller internals and, on the simulator, the ground truth on its own topics, all in
 one recorder call (the session's :meth:`~pncli.recorder.Recorder.tick_writer`).
 
-On the simulator, position control runs as compiled blocks of :data:`BLOCK_TICKS` ticks
-(:mod:`pncli.experiments.sim_block`, :meth:`Session._run_blocks`): the same ticks, records,
-checks and errors, with no Python per tick but the reference ``ref(t)``.
+On the simulator, position control (no compliance loop) and open loop run as compiled blocks
+of :data:`BLOCK_TICKS` ticks (:mod:`pncli.experiments.sim_block`, :meth:`Session._run_blocks`):
+the same ticks, records, checks and errors, with no Python per tick but the reference
+``ref(t)`` (or the duties).
 
 ``session.run(n, ref, loop)`` steps the compliance block of Fig. 6
 (:class:`~pncli.compliance.loop.ComplianceLoop`: the force estimator, K(β), Eq. 11)
