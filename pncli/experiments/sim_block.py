@@ -31,11 +31,12 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from pncli.backends.sim import SimBackend
+from pncli.backends.sim import SimBackend, clean_duties
 from pncli.control import kernels as CK
 from pncli.control.position import PositionController, fk_failed
 from pncli.plant import core
-from pncli.plant.rig import INTEGRATOR_GAVE_UP, diverged
+from pncli.plant.integrator import GAVE_UP
+from pncli.plant.rig import all_finite, diverged, state_not_finite
 from pncli.plant.sensors import read_sensors
 from pncli.plant.truth import truth_rows
 from pncli.samples import SensorSample
@@ -131,11 +132,8 @@ def sim_block(n, closed, h_ref, duty_in, fp0, fp1, fl0, fl1, fl_sum, guard,
             fk[j, 1] = res
             if not ok:
                 return j, FK_FAILED, steps_total
+        clean_duties(ctl_out[j, CK.OUT_DUTY] if closed else duty_in[j], duties[j])
         for i in range(6):
-            d = ctl_out[j, CK.OUT_DUTY, i] if closed else duty_in[j, i]
-            if d != d:
-                d = 0.0
-            duties[j, i] = min(max(d, 0.0), 1.0)
             rec_rod[j, i] = rod_s[i]
             rec_p[j, i] = p_s[i]
         rec_f[j] = f_s[0]
@@ -152,9 +150,8 @@ def sim_block(n, closed, h_ref, duty_in, fp0, fp1, fl0, fl1, fl_sum, guard,
             return j + 1, DIVERGED, steps_total
         for i in range(6):
             last_duties[i] = d_period[i]
-        for i in range(x.shape[0]):
-            if not np.isfinite(x[i]):
-                return j + 1, NON_FINITE_STATE, steps_total
+        if not all_finite(x):
+            return j + 1, NON_FINITE_STATE, steps_total
         for i in range(6):
             active[i] = duties[j, i]
         f, pad = _measure(x, valve_now, fl0[j + 1], prm, base, plat, L0, fing, has_finger, fl_sum[j + 1], sens,
@@ -237,9 +234,8 @@ class SimBlockRunner:
             it, res = out.fk_failure
             return fk_failed(sample.t_s, res, it)
         if out.status == DIVERGED:
-            return diverged(self.rig.t_s, INTEGRATOR_GAVE_UP)
-        x = self.rig.x
-        return diverged(self.rig.t_s, f"state entries {np.flatnonzero(~np.isfinite(x))[:6].tolist()} not finite")
+            return diverged(self.rig.t_s, GAVE_UP)
+        return state_not_finite(self.rig.t_s, self.rig.x)
 
     def capacity(self) -> int:
         """Ticks the next block may hold: the rest of the sensor model's noise block."""

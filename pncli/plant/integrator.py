@@ -21,7 +21,10 @@ from numba import njit
 from pncli.plant.layout import STATE_SCALE
 from pncli.plant.rhs import rhs_constants, rhs_eval, valve_switch
 
-__all__ = ["RTOL", "ATOL", "FIRST_STEP_S", "FLAGS", "dp54_period", "eval_at", "eval_stage"]
+__all__ = ["RTOL", "ATOL", "FIRST_STEP_S", "FLAGS", "GAVE_UP", "dp54_period", "eval_at", "eval_stage"]
+
+#: The message of the ``RuntimeError`` :func:`dp54_period` raises when it cannot take a step.
+GAVE_UP = "plant integrator: step size underflow"
 
 #: Floating-point flags of the integrator (all fast-math flags except nnan and ninf).
 FLAGS = {"nsz", "arcp", "contract", "afn", "reassoc"}
@@ -203,7 +206,7 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
                         fac = _FAC_MIN
                 h = hs * fac
                 if h < 1e-12:
-                    raise RuntimeError("plant integrator: step size underflow")
+                    raise RuntimeError(GAVE_UP)
             if h > max_step:
                 h = max_step
     return accepted

@@ -23,15 +23,12 @@ from pncli.plant.params import RigParams
 from pncli.plant.sensors import SensorModel
 from pncli.plant.truth import truth_rows
 
-__all__ = ["SimulatedRig", "FingerContact", "shell_normal", "warm_up", "diverged", "INTEGRATOR_GAVE_UP"]
-
-
-#: What the integrator says when it gives up (:func:`pncli.plant.integrator.dp54_period`'s error).
-INTEGRATOR_GAVE_UP = "plant integrator: step size underflow"
+__all__ = ["SimulatedRig", "FingerContact", "shell_normal", "warm_up", "diverged", "state_not_finite",
+           "all_finite"]
 
 
 @njit(cache=True)
-def _all_finite(x):
+def all_finite(x):
     """True if no entry of ``x`` is NaN or infinite (``np.isfinite(x).all()`` costs 2 us, 4 % of a period)."""
     for i in range(x.shape[0]):
         if not np.isfinite(x[i]):
@@ -218,8 +215,8 @@ class SimulatedRig:
         self._flows_out = flows_out
         self._last_duties = d
         self.k += 1
-        if not _all_finite(self.x):
-            raise diverged(self.t_s, f"state entries {np.flatnonzero(~np.isfinite(self.x))[:6].tolist()} not finite")
+        if not all_finite(self.x):
+            raise state_not_finite(self.t_s, self.x)
 
     def _aux(self):
         """:func:`core.aux_outputs` now, evaluated once per state: :meth:`measure` and :meth:`truth`
@@ -270,6 +267,11 @@ def diverged(t_s: float, why: str) -> SimulationDiverged:
     """The error of a period the plant could not integrate (``why``), at device time ``t_s``."""
     return SimulationDiverged(f"the simulated rig diverged at t = {t_s:.3f} s ({why}): stopped for safety, "
                               "valves vented")
+
+
+def state_not_finite(t_s: float, x) -> SimulationDiverged:
+    """:func:`diverged` for a period that left entries of the state ``x`` NaN or infinite (the first six named)."""
+    return diverged(t_s, f"state entries {np.flatnonzero(~np.isfinite(x))[:6].tolist()} not finite")
 
 
 def warm_up(rig: RigParams) -> None:
