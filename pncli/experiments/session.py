@@ -172,7 +172,7 @@ class Session:
         ``loop``: the compliance block stepped around the controller (:meth:`_compliance_tick`);
         None: position control, ``H_d = H_r``.
         """
-        lo_m, hi_m = -self.stroke_guard_m, self.stroke_m + self.stroke_guard_m
+        lo_m, hi_m = self._guard_m
         if self.sample is None:
             self.first()
         end = self.sample.seq + int(n_ticks)
@@ -208,6 +208,11 @@ class Session:
                 loop.check(t, s, out)   # the display's stroke guard, once the tick is recorded
             self._advance()
 
+    @property
+    def _guard_m(self) -> tuple[float, float]:
+        """The range a rod reading may take before the run stops for safety, m."""
+        return -self.stroke_guard_m, self.stroke_m + self.stroke_guard_m
+
     def _blocks(self, loop):
         """The compiled runner of whole blocks of ticks (:mod:`pncli.experiments.sim_block`), when it
         can stand for this run's ticks: the simulator, position control, no live view, a
@@ -215,8 +220,7 @@ class Session:
         if self._log_block is None or not SimBlockRunner.applies(self.backend, self.ctl, loop, self.viewer):
             return None
         if self._block_runner is None:
-            self._block_runner = SimBlockRunner(self.backend, self.ctl,
-                                                (-self.stroke_guard_m, self.stroke_m + self.stroke_guard_m))
+            self._block_runner = SimBlockRunner(self.backend, self.ctl, self._guard_m)
         return self._block_runner
 
     def _run_blocks(self, runner: SimBlockRunner, end: int, ref=None, duties=None) -> None:
