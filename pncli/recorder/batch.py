@@ -4,12 +4,14 @@ The tick writer of :mod:`pncli.recorder.wire` encodes every message of a tick in
 (a type check and a ``tobytes`` per array, a ``struct`` call per message) and hands each
 to the MCAP writer (7 calls a tick).  :class:`TickBatch` instead copies a tick's arrays
 into one row of a preallocated float64 buffer (one ``numpy.concatenate``) and its
-scalars into a list, and every :data:`BATCH_TICKS` ticks (or at ``flush``/``finish``)
+time and scalars into a row of another, and every :data:`BATCH_TICKS` ticks (or at ``flush``/``finish``)
 encodes the whole batch with one call of a small numba kernel (:func:`pncli.recorder.batch_encode._encode_py`, compiled by
 :func:`pncli.recorder.batch_encode.kernel`), which
 runs each topic's *program* (constant bytes, doubles, varints, the ``/tf`` quaternion,
 the MCAP message record's header) over every row: the MCAP message records of the
 batch, in tick order, ready to be added to a chunk (:mod:`pncli.recorder.mcapfile`).
+A block of ticks (:func:`block_writer`, the simulator's compiled blocks) is copied into the
+same buffers a column at a time.
 The protobuf bytes are exactly those of :mod:`pncli.recorder.wire` (the same field
 order, minimal varints; ``tests/test_recorder.py`` compares them).  The messages logged
 between ticks (``/estimate``, ``/legs``, events) follow the tick they came after.
@@ -25,8 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pncli.recorder.batch_encode import (CONST, FCOL, FCOL_PLUS, NS, QUAT, RECLEN, SEQ, SF64, Program, flat_program,
-                                        kernel, pose_program)
+from pncli.recorder.batch_encode import Program, flat_program, kernel, pose_program, record_bytes
 from pncli.recorder.mcapfile import frame_message
 from pncli.recorder.wire import T_MAX_S, FlatCodec, PoseCodec, _bad_time
 from pncli.recorder.wire_tick import TIME_CHECK_LINES
@@ -95,14 +96,17 @@ class TickBatch:
         self.parts, self.encoders = parts, encoders
         self.capacity = int(capacity)
         self.origin_ns = int(origin_ns)
+        #: per tick: the arrays of the topics given (columns in the encoders' order)
         self.F = np.empty((self.capacity, sum(e.width for e in encoders)), dtype=_F8)
-        self.rows: list = []           # per tick: [t_s, scalars...]
+        #: per tick: the time, then the scalars of the topics given
+        self.S = np.empty((self.capacity, 1 + sum(len(e.scalar_names) for e in encoders)), dtype=_F8)
+        self.n = 0                     # ticks held (rows of F and S)
         self.pattern = None            # which topics the batch's ticks hold
-        self.extras: list = []         # (after tick index, topic, ns, data)
+        self.extras: list = []         # (before tick index, topic, ns, data)
         self._programs: dict = {}      # pattern -> (ops, starts, pool, plus, max record bytes)
 
     def __len__(self) -> int:
-        return len(self.rows)
+        return self.n
 
     def _program(self, pattern):
         got = self._programs.get(pattern)
@@ -125,8 +129,7 @@ class TickBatch:
                 fcol += enc.width
             ops += prog.ops
             starts.append(len(ops))
-            longest += sum(b if op == CONST and a >= 0 else 2 if op == CONST else 8 if op in (
-                FCOL, FCOL_PLUS, SF64, QUAT, NS, RECLEN) else 4 if op == SEQ else 11 for op, a, b in prog.ops)
+            longest += record_bytes(prog.ops)
         got = (np.array(ops or [(0, 0, 0)], dtype=np.int64).reshape(-1, 3), np.array(starts, dtype=np.int64),
                np.frombuffer(bytes(pool) or b"\x00", dtype=np.uint8), np.array(plus or [0.0], dtype=np.float64),
                longest)
@@ -139,67 +142,46 @@ class TickBatch:
         ``channel(topic) -> (channel id, slot)``; each slot's count (the sequence number
         of its channel's last message) is advanced.  Empties the batch.
         """
-        rows, pattern, extras = self.rows, self.pattern, self.extras
-        self.rows, self.extras, self.pattern = [], [], None
-        n = len(rows)
-        ex_recs = []
-        for r, topic, ens, data in extras:
+        n, pattern, extras = self.n, self.pattern, self.extras
+        self.n, self.extras, self.pattern = 0, [], None
+        n_ex = len(extras)
+        ex_row, ex_cid, ex_ns = (np.empty(n_ex, dtype=np.int64) for _ in range(3))
+        framed = []
+        for e, (r, topic, ens, data) in enumerate(extras):
             cid, slot = channel(topic)
             slot[0] += 1
-            ex_recs.append((r, cid, ens, frame_message(cid, slot[0], ens, data)))
-        if not n:
-            body = b"".join(x[3] for x in ex_recs)
-            sizes = np.array([len(x[3]) for x in ex_recs], dtype=np.int64)
-            offs = (np.cumsum(sizes) - sizes) if len(sizes) else sizes
-            return (body, np.array([x[1] for x in ex_recs], dtype=np.int64),
-                    np.array([x[2] for x in ex_recs], dtype=np.int64), offs)
-        ops, starts, pool, plus, longest = self._program(pattern)
-        S = np.array(rows, dtype=np.float64)
+            framed.append(frame_message(cid, slot[0], ens, data))
+            ex_row[e], ex_cid[e], ex_ns[e] = r, cid, ens
+        sizes = np.fromiter(map(len, framed), dtype=np.int64, count=n_ex)
+        ex_start = np.zeros(n_ex + 1, dtype=np.int64)
+        np.cumsum(sizes, out=ex_start[1:])
+        ex_buf = np.frombuffer(b"".join(framed) or b"\x00", dtype=np.uint8)
         T = len(self.encoders)
-        present = np.array(pattern, dtype=np.bool_)
+        present = np.zeros(T, dtype=np.bool_)
         seq0 = np.zeros(T, dtype=np.int64)
         cids = np.zeros(T, dtype=np.int64)
-        for k, part in enumerate(self.parts):
-            if pattern[k]:
-                cid, slot = channel(part[0])
-                cids[k], seq0[k] = cid, slot[0]
-                slot[0] += n
-        out = np.empty(n * longest + 16, dtype=np.uint8)
-        offsets = np.zeros((n, T), dtype=np.int64)
-        sizes = np.zeros((n, T), dtype=np.int64)
-        end = kernel()(self.F[:n], S, self.origin_ns, ops, starts, pool, plus, present, seq0, cids, out,
-                      offsets, sizes)
-        ticks = out[:end].tobytes()
-        keep = present.nonzero()[0]
-        starts_ = offsets[:, keep].ravel()
-        size = sizes[:, keep]
-        cid_all = np.broadcast_to(cids[keep], size.shape).ravel()
-        ns = self.origin_ns + np.rint(S[:, 0] * 1e9).astype(np.int64)
-        ns_all = np.repeat(ns, len(keep))
-        if not ex_recs:
-            return ticks, cid_all, ns_all, starts_
-        row_end = np.cumsum(size.sum(axis=1))
-        pieces, ex_cid, ex_ns, ex_off = [], [], [], []
-        shift = np.zeros(n, dtype=np.int64)
-        at_ticks, out_len = 0, 0
-        for r, cid, ens, rec in ex_recs:
-            cut = int(row_end[r - 1]) if r > 0 else 0
-            if cut > at_ticks:
-                pieces.append(ticks[at_ticks:cut])
-                out_len += cut - at_ticks
-                at_ticks = cut
-            ex_cid.append(cid)
-            ex_ns.append(ens)
-            ex_off.append(out_len)
-            pieces.append(rec)
-            out_len += len(rec)
-            if r < n:
-                shift[r:] += len(rec)
-        pieces.append(ticks[at_ticks:])
-        offs = starts_ + np.repeat(shift, len(keep))
-        return (b"".join(pieces), np.concatenate([cid_all, np.array(ex_cid, dtype=np.int64)]),
-                np.concatenate([ns_all, np.array(ex_ns, dtype=np.int64)]),
-                np.concatenate([offs, np.array(ex_off, dtype=np.int64)]))
+        longest = 0
+        if n:
+            ops, starts, pool, plus, longest = self._program(pattern)
+            present[:] = pattern
+            for k, part in enumerate(self.parts):
+                if pattern[k]:
+                    cid, slot = channel(part[0])
+                    cids[k], seq0[k] = cid, slot[0]
+                    slot[0] += n
+        else:
+            ops, starts, pool, plus = _NO_PROGRAM
+        count = n * int(present.sum()) + n_ex
+        out = np.empty(n * longest + int(ex_start[-1]) + 16, dtype=np.uint8)
+        rec_cid, rec_ns, rec_off = (np.empty(count, dtype=np.int64) for _ in range(3))
+        end, _ = kernel()(self.F[:n], self.S[:n], self.origin_ns, ops, starts, pool, plus, present, seq0, cids,
+                          ex_row, ex_buf, ex_start, ex_cid, ex_ns, out, rec_cid, rec_ns, rec_off)
+        return out[:end].tobytes(), rec_cid, rec_ns, rec_off
+
+
+#: The program arguments of a batch with no ticks (extras only).
+_NO_PROGRAM = (np.zeros((1, 3), dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.uint8),
+               np.zeros(1, dtype=np.float64))
 
 
 _M53, _M32 = 1 << 53, 1 << 32
@@ -251,23 +233,24 @@ def batch_writer(parts, encoders, batch: TickBatch, origin_ns: int, switch, drai
                   f"        return _slow(t_s, {ms})",
                   "    if not _usual:",
                   f"        return _slow(t_s, {ms})",
-                  "    _rows = _B.rows",
-                  "    if _rows and _pat != _B.pattern:",
+                  "    _k = _B.n",
+                  "    if _k and _pat != _B.pattern:",
                   "        _drain()",
-                  "        _rows = _B.rows",
-                  "    _k = len(_rows)"]
+                  "        _k = _B.n"]
         if arrays:
             # casts as numpy.asarray(v, float) would (float32, integers); refuses what it cannot
             lines += ["    try:",
                       f"        _concat(({''.join(x + ', ' for x in arrays)}), out=_R[_k])",
                       "    except (TypeError, ValueError):",
                       f"        return _slow(t_s, {ms})"]
-        lines += ["    if not _k:",
+        lines += [f"    _SR[_k][:] = (t_s, {''.join(x + ', ' for x in scalars)})",
+                  "    if not _k:",
                   "        _B.pattern = _pat",
-                  f"    _rows.append([t_s, {', '.join(scalars)}])",
+                  "    _B.n = _k + 1",
                   "    if _k + 1 >= _cap[0]:",
                   "        _drain()"]
-        local_env = dict(env, _R=[batch.F[k, :width] for k in range(batch.capacity)])
+        local_env = dict(env, _R=[batch.F[k, :width] for k in range(batch.capacity)],
+                         _SR=[batch.S[k, :1 + len(scalars)] for k in range(batch.capacity)])
         exec("\n".join(lines) + "\n", local_env)  # noqa: S102 - generated from the codecs
         f = fast[pattern] = local_env["fast"]
         f.source = "\n".join(lines) + "\n"
@@ -291,8 +274,9 @@ def batch_writer(parts, encoders, batch: TickBatch, origin_ns: int, switch, drai
 
 
 def _block_columns(encoders, values, n: int):
-    """A block's values as the batch holds them: ``(F (n, width), S (n, 1 + scalars))`` less the
-    time column, or None when one is not of the usual kinds (see :func:`block_writer`)."""
+    """A block's values as the batch holds them: ``(arrays, scalars)``, the ``(n, length)`` arrays
+    in the order of the batch's float columns and the ``(n,)`` scalars in that of its scalar
+    columns after the time, or None when one is not of the usual kinds (see :func:`block_writer`)."""
     arrays, scalars = [], []
     for enc, v in zip(encoders, values):
         if v is None:
@@ -313,15 +297,13 @@ def _block_columns(encoders, values, n: int):
                 ok = a.dtype == _F8
             elif kind == "bool":
                 ok = a.dtype == np.bool_
-            elif kind == "int64":
-                ok = a.dtype.kind in "iu" and bool(((a > -_M53) & (a < _M53)).all())
             else:
-                ok = a.dtype.kind in "iu" and bool(((a >= 0) & (a < _M32)).all())
+                lo, hi = (-_M53 + 1, _M53 - 1) if kind == "int64" else (0, _M32 - 1)
+                ok = a.dtype.kind in "iu" and lo <= int(a.min()) and int(a.max()) <= hi
             if not ok:
                 return None
             scalars.append(a)
-    F = np.concatenate(arrays, axis=1).astype(_F8, copy=False) if arrays else np.empty((n, 0))
-    return F, scalars
+    return arrays, scalars
 
 
 def block_writer(parts, encoders, batch: TickBatch, switch, drain, cap: list, active: list, tick_write, put):
@@ -353,28 +335,34 @@ def block_writer(parts, encoders, batch: TickBatch, switch, drain, cap: list, ac
         cols = _block_columns(encoders, values, n) if bool(((t >= 0.0) & (t < T_MAX_S)).all()) else None
         if cols is None:
             return per_tick(t, values, extras)
-        F, scalars = cols
-        S = np.column_stack([t, *scalars]).tolist() if scalars else t.reshape(n, 1).tolist()
+        arrays, scalars = cols
         if active[0] is not batch:
             switch()
         pattern = tuple(v is not None for v in values)
-        width = F.shape[1]
         later = sorted(extras, key=lambda e: e[0])
+        F, S = batch.F, batch.S
         i = 0
         while i < n:
-            if batch.rows and pattern != batch.pattern:
+            if batch.n and pattern != batch.pattern:
                 drain()
-            k = len(batch.rows)
+            k = batch.n
             m = min(n - i, cap[0] - k)
-            batch.F[k:k + m, :width] = F[i:i + m]
+            c = 0
+            for a in arrays:   # as numpy.concatenate(..., out=row) would cast them, a column block at a time
+                w = a.shape[1]
+                F[k:k + m, c:c + w] = a[i:i + m]
+                c += w
+            S[k:k + m, 0] = t[i:i + m]
+            for c, a in enumerate(scalars, 1):
+                S[k:k + m, c] = a[i:i + m]
             if not k:
                 batch.pattern = pattern
-            batch.rows.extend(S[i:i + m])
+            batch.n = k + m
             while later and later[0][0] < i + m:
                 j, topic, ns, data = later.pop(0)
                 batch.extras.append((k + j - i + 1, topic, ns, data))
             i += m
-            if len(batch.rows) >= cap[0]:
+            if batch.n >= cap[0]:
                 drain()
 
     return write_block

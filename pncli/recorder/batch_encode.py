@@ -4,7 +4,8 @@ kernel that runs the programs over the rows of a batch.
 A program is a list of operations ``(op, a, b)`` (constant bytes, doubles from a column of
 the float buffer, scalars, varints, the ``/tf`` quaternion, the MCAP message record's
 header, ``log_time``, ``sequence``); :func:`_encode_py` runs them over every row and writes
-the MCAP message records of the batch, in tick order.  It is compiled by numba at the first
+the MCAP message records of the batch in tick order, the messages logged between the ticks
+(already framed) copied in among them.  It is compiled by numba at the first
 batch (:func:`kernel`), so that importing the recorder does not import numba.
 """
 
@@ -14,11 +15,11 @@ import numpy as np
 
 from pncli.recorder.wire import _prefix, _string
 
-__all__ = ["Program", "flat_program", "pose_program", "kernel", "CONST", "FCOL", "FCOL_PLUS", "SF64", "QUAT",
-           "NS", "RECLEN", "SEQ"]
+__all__ = ["Program", "flat_program", "pose_program", "kernel", "record_bytes", "CONST", "FCOL", "FCOL_PLUS",
+           "FCOLS", "SF64", "QUAT", "NS", "RECLEN", "SEQ"]
 
 # program operations: (op, a, b)
-CONST, FCOL, FCOL_PLUS, SF64, _SBOOL, _SVARINT, NS, SEQ, RECLEN, _STAMP, _STAMP_LEN, _STAMP_END, QUAT = range(13)
+CONST, FCOL, FCOL_PLUS, SF64, _SBOOL, _SVARINT, NS, SEQ, RECLEN, _STAMP, _STAMP_LEN, _STAMP_END, QUAT, FCOLS = range(14)
 
 
 class Program:
@@ -75,8 +76,7 @@ def flat_program(prog: Program, codec, names, fcol: int, scol: dict, topic_index
         if name not in given:
             continue   # not given: its default, an empty packed field (nothing written)
         prog.const(_prefix(key, length))
-        for j in range(length):
-            prog.op(FCOL, cols[name] + j)
+        prog.op(FCOLS, cols[name], length)
 
 
 def pose_program(prog: Program, codec, fcol: int, topic_index: int) -> None:
@@ -101,6 +101,12 @@ def pose_program(prog: Program, codec, fcol: int, topic_index: int) -> None:
         prog.op(QUAT, fcol + 3, j)
 
 
+def record_bytes(ops) -> int:
+    """The most bytes a program's operations ``(op, a, b)`` write (a record's bound)."""
+    return sum(b if op == CONST and a >= 0 else 2 if op == CONST else 8 * b if op == FCOLS else 8 if op in (
+        FCOL, FCOL_PLUS, SF64, QUAT, NS, RECLEN) else 4 if op == SEQ else 11 for op, a, b in ops)
+
+
 def _put_uint(out, pos, v, nbytes):
     for j in range(nbytes):
         out[pos + j] = (v >> np.uint64(8 * j)) & np.uint64(0xFF)
@@ -116,19 +122,45 @@ def _put_varint(out, pos, v):
     return pos + 1
 
 
-def _encode_py(F, S, origin, ops, starts, pool, plus, present, seq0, cids, out, offsets, sizes):
-    """Run each present topic's program over every row of the batch into ``out``.
+def _copy_extra(e, ex_buf, ex_start, ex_cid, ex_ns, out, pos, r, rec_cid, rec_ns, rec_off):
+    """Extra record ``e`` (framed, ``ex_buf[ex_start[e]:ex_start[e + 1]]``) into ``out`` at ``pos``, as the
+    ``r``-th record of the batch; returns the position after it."""
+    a = ex_start[e]
+    b = ex_start[e + 1]
+    for j in range(b - a):
+        out[pos + j] = ex_buf[a + j]
+    rec_cid[r] = ex_cid[e]
+    rec_ns[r] = ex_ns[e]
+    rec_off[r] = pos
+    return pos + b - a
+
+
+def _encode_py(F, S, origin, ops, starts, pool, plus, present, seq0, cids, ex_row, ex_buf, ex_start, ex_cid, ex_ns,
+               out, rec_cid, rec_ns, rec_off):
+    """Run each present topic's program over every row of the batch into ``out``, with the extra
+    records among them.
 
     ``F`` (n, w) the arrays, ``S`` (n, s) the time then the scalars, ``ops`` the programs
-    (rows ``starts[t]:starts[t + 1]`` for topic t), ``out`` the output bytes; fills
-    ``offsets`` and ``sizes`` (n, topics) of each record; returns the bytes written.
+    (rows ``starts[t]:starts[t + 1]`` for topic t), ``out`` the output bytes.  Extra record
+    ``e`` (already framed: ``ex_buf[ex_start[e]:ex_start[e + 1]]``, channel ``ex_cid[e]``, log
+    time ``ex_ns[e]``) goes before row ``ex_row[e]`` (``n``: after the last; ``ex_row``
+    nondecreasing).  Fills, per record in the order written, its channel, log time and
+    offset (``rec_*``); returns ``(bytes written, records written)``.
     """
     n = F.shape[0]
     T = present.shape[0]
+    n_ex = ex_row.shape[0]
     pos = 0
+    r = 0
+    e = 0
     f64 = np.empty(1, np.float64)
     f64b = f64.view(np.uint8)
+    Fb = F.view(np.uint8)   # the rows' doubles as their little-endian bytes
     for i in range(n):
+        while e < n_ex and ex_row[e] <= i:
+            pos = _copy_extra(e, ex_buf, ex_start, ex_cid, ex_ns, out, pos, r, rec_cid, rec_ns, rec_off)
+            e += 1
+            r += 1
         t = S[i, 0]
         ns = np.int64(origin) + np.int64(np.rint(t * 1e9))
         for k in range(T):
@@ -182,6 +214,11 @@ def _encode_py(F, S, origin, ops, starts, pool, plus, present, seq0, cids, out, 
                     for j in range(8):
                         out[pos + j] = f64b[j]
                     pos += 8
+                elif op == 13:   # b doubles from columns a, a + 1, ... (a packed repeated field's values)
+                    src = Fb[i, 8 * a:8 * (a + b)]
+                    for j in range(8 * b):
+                        out[pos + j] = src[j]
+                    pos += 8 * b
                 elif op == 4:    # bool
                     out[pos] = 1 if S[i, a] != 0.0 else 0
                     pos += 1
@@ -206,9 +243,15 @@ def _encode_py(F, S, origin, ops, starts, pool, plus, present, seq0, cids, out, 
                     out[stamp_at] = pos - stamp_at - 1
             if reclen_at >= 0:
                 _put_uint(out, reclen_at, np.uint64(pos - start - 9), 8)
-            offsets[i, k] = start
-            sizes[i, k] = pos - start
-    return pos
+            rec_cid[r] = cids[k]
+            rec_ns[r] = ns
+            rec_off[r] = start
+            r += 1
+    while e < n_ex:
+        pos = _copy_extra(e, ex_buf, ex_start, ex_cid, ex_ns, out, pos, r, rec_cid, rec_ns, rec_off)
+        e += 1
+        r += 1
+    return pos, r
 
 
 
@@ -221,7 +264,7 @@ def kernel():
     if not _KERNEL:
         import numba
         g = globals()
-        for name in ("_put_uint", "_put_varint"):
+        for name in ("_put_uint", "_put_varint", "_copy_extra"):
             g[name] = numba.njit(cache=True, nogil=True)(g[name])
         _KERNEL.append(numba.njit(cache=True, nogil=True)(_encode_py))
     return _KERNEL[0]

@@ -30,7 +30,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from pncli.recorder.scene import Geometry, hemisphere_wire
 from pncli.recorder.wire import _keyed
 
-__all__ = ["LEG_COLOURS", "LINKS", "static_scene", "LegsEncoder", "legs_message"]
+__all__ = ["LEG_COLOURS", "LINKS", "static_scene", "LegsEncoder", "legs_message", "tops_kernel"]
 
 LINKS = "abcdef"
 #: Leg colours a..f, RGB 0..255 (the same as ``pncli replay``).
@@ -133,7 +133,7 @@ assert _POINT.itemsize == 29
 
 
 class LegsEncoder:
-    """Encode ``/legs`` from a hand vector, fast (about 5 us).
+    """Encode ``/legs`` from a hand vector, fast (a few us; :meth:`tops` for many poses at once).
 
     Parameters
     ----------
@@ -146,7 +146,7 @@ class LegsEncoder:
         self.geom = geom
         self.centre = float(centre_height_m)
         plat = np.asarray(geom.platform_joints_m, dtype=float)
-        self._plat1 = np.ascontiguousarray(np.c_[plat, np.ones(6)])  # (6, 4): [p, 1] @ [R^T; t]
+        self._plat = np.ascontiguousarray(plat)
         pts = np.zeros(12, _POINT)
         pts["key"], pts["len"], pts["kx"], pts["ky"], pts["kz"] = 0x2A, 27, 0x09, 0x11, 0x19
         pts["x"][0::2], pts["y"][0::2], pts["z"][0::2] = np.asarray(geom.base_joints_m, float).T
@@ -170,22 +170,24 @@ class LegsEncoder:
         self._fixed_len = len(self._ids) + len(self._line_head) + len(self._buf) + len(colours)
         self._heads: dict[int, bytes] = {}
 
+    def tops(self, H) -> np.ndarray:
+        """Platform joints in the base frame for each hand vector ``H[q]`` (m, 6), (m, 6, 3) m."""
+        H = np.ascontiguousarray(H, dtype=float).reshape(-1, 6)
+        out = np.empty((len(H), 6, 3))
+        tops_kernel()(H, self._plat, self.centre, out)
+        return out
+
     def top(self, h) -> np.ndarray:
         """Platform joints in the base frame for hand vector ``h``, (6, 3) m."""
-        x, y, z, roll, pitch, yaw = (h.tolist() if h.__class__ is np.ndarray and h.shape == (6,)
-                                     else np.asarray(h, dtype=float).reshape(6).tolist())
-        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        # [R^T; t], R = Rz(yaw) Ry(pitch) Rx(roll)
-        m = np.array((cy * cp, sy * cp, -sp,
-                      cy * sp * sr - sy * cr, sy * sp * sr + cy * cr, cp * sr,
-                      cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr,
-                      x, y, z + self.centre)).reshape(4, 3)
-        return self._plat1 @ m
+        return self.tops(h)[0]
 
     def encode(self, ns: int, h) -> bytes:
         """The ``/legs`` message at log time ``ns`` for hand vector ``h`` (m, rad)."""
-        self._top_bytes[...] = self.top(h).astype("<f8", copy=False).view(np.uint8).reshape(6, 3, 8)
+        return self.encode_top(ns, self.top(h))
+
+    def encode_top(self, ns: int, top: np.ndarray) -> bytes:
+        """The ``/legs`` message at log time ``ns`` for the platform joints ``top`` (6, 3) of :meth:`tops`."""
+        self._top_bytes[...] = top.astype("<f8", copy=False).view(np.uint8).reshape(6, 3, 8)
         sec, nanos = divmod(ns, 1_000_000_000)
         stamp = (_keyed(0x08, sec) if sec else b"") + (_keyed(0x10, nanos) if nanos else b"")
         head = self._heads.get(len(stamp))
@@ -193,3 +195,34 @@ class LegsEncoder:
             n = len(stamp)
             head = self._heads[n] = b"\x12" + _varint(2 + n + self._fixed_len) + bytes((0x0A, n))
         return b"".join((head, stamp, self._ids, self._line_head, self._buf, self._colours))
+
+
+def _tops_py(H, plat, centre, out):
+    """``out[q]`` (6, 3): the platform joints ``plat`` (6, 3, platform frame) in the base frame for
+    the hand vector ``H[q]`` (``R = Rz(yaw) Ry(pitch) Rx(roll)``, origin raised by ``centre``),
+    pose by pose, so that a pose's joints do not depend on the poses beside it."""
+    for q in range(H.shape[0]):
+        x, y, z = H[q, 0], H[q, 1], H[q, 2] + centre
+        cr, sr, cp, sp = math.cos(H[q, 3]), math.sin(H[q, 3]), math.cos(H[q, 4]), math.sin(H[q, 4])
+        cy, sy = math.cos(H[q, 5]), math.sin(H[q, 5])
+        # the rows of R^T
+        a0, a1, a2 = cy * cp, sy * cp, -sp
+        b0, b1, b2 = cy * sp * sr - sy * cr, sy * sp * sr + cy * cr, cp * sr
+        c0, c1, c2 = cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr
+        for i in range(6):
+            px, py, pz = plat[i, 0], plat[i, 1], plat[i, 2]
+            out[q, i, 0] = px * a0 + py * b0 + pz * c0 + x
+            out[q, i, 1] = px * a1 + py * b1 + pz * c1 + y
+            out[q, i, 2] = px * a2 + py * b2 + pz * c2 + z
+
+
+_TOPS: list = []
+
+
+def tops_kernel():
+    """:func:`_tops_py` compiled (numba, cached on disk) at its first use: importing the recorder
+    does not import numba."""
+    if not _TOPS:
+        import numba
+        _TOPS.append(numba.njit(cache=True, nogil=True)(_tops_py))
+    return _TOPS[0]

@@ -256,8 +256,8 @@ class Recorder(MessageLog):
 
     def _put(self, topic: str, ns: int, data: bytes) -> None:
         b = self._active[0]
-        if b is not None and b.rows:   # after the ticks it followed
-            b.extras.append((len(b.rows), topic, ns, data))
+        if b is not None and b.n:   # after the ticks it followed
+            b.extras.append((b.n, topic, ns, data))
             return
         slot = self._slot(topic)
         log = slot[1] or self._open(topic)

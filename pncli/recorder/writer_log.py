@@ -135,7 +135,7 @@ class MessageLog:
     def _drain(self) -> None:
         """Encode and write the ticks buffered (and what was logged between them), in order."""
         b = self._active[0]
-        if b is None or not (b.rows or b.extras):
+        if b is None or not (b.n or b.extras):
             return
         with _signals_deferred():
             body, cids, times, offsets = b.take(self._channel)
@@ -161,45 +161,48 @@ class MessageLog:
         """``write`` followed, every :attr:`_legs_period_ns`, by ``/legs`` from the pose
         of its ``i``-th message (``/tf``) when it moved by more than the legs' tolerance
         since the last ``/legs`` (an entity stays drawn until replaced)."""
-        nxt, period, origin, encode = self._legs_next, self._legs_period_ns * 1e-9, self._origin_ns, self._legs.encode
+        nxt, period, origin, legs = self._legs_next, self._legs_period_ns * 1e-9, self._origin_ns, self._legs
         put, last, ndarray = self._put, self._legs_last, np.ndarray
         tol_m, tol_rad = self._legs_tolerance
 
-        def legs_at(t_s, h):
-            """``(ns, data)`` of ``/legs`` for the pose ``h`` at ``t_s``, or None (not due, or not moved)."""
+        def due(t_s, x, y, z, a, b, c):
+            """The log time of ``/legs`` for the pose ``(x, .., c)`` at ``t_s``, or None (not due, or not moved)."""
             if t_s < nxt[0]:
                 return None
             nxt[0] = t_s + period - 1e-9
-            x, y, z, a, b, c = h.tolist() if h.__class__ is ndarray else np.asarray(h, float).reshape(6).tolist()
             p = last[0]
             if p is not None and (abs(x - p[0]) < tol_m and abs(y - p[1]) < tol_m and abs(z - p[2]) < tol_m
                                   and abs(a - p[3]) < tol_rad and abs(b - p[4]) < tol_rad
                                   and abs(c - p[5]) < tol_rad):
                 return None  # not moved: the legs drawn last are still right
             last[0] = (x, y, z, a, b, c)
-            ns = origin + round(t_s * 1e9)
-            return ns, encode(ns, h)
+            return origin + round(t_s * 1e9)
 
         def write_with_legs(t_s, *values):
             write(t_s, *values)
-            if values[i] is not None:
-                got = legs_at(t_s, values[i][0])
-                if got is not None:
-                    put("/legs", *got)
+            if values[i] is not None and t_s >= nxt[0]:
+                h = values[i][0]
+                ns = due(t_s, *(h.tolist() if h.__class__ is ndarray else np.asarray(h, float).reshape(6).tolist()))
+                if ns is not None:
+                    put("/legs", ns, legs.encode(ns, h))
 
         def block_with_legs(t_s, *values, extras=()):
-            """``write.block`` with the ``/legs`` messages of the block's ticks among its extras."""
-            legs = []
+            """``write.block`` with the ``/legs`` messages of the block's ticks among its extras (their
+            platform joints computed in one call)."""
+            got = []
             if values[i] is not None:
                 t = np.asarray(t_s, float)
                 hs = values[i][0]
-                j = int(np.searchsorted(t, nxt[0]))   # the ticks between are not due (times increase)
-                while j < len(t):
-                    got = legs_at(float(t[j]), hs[j])
-                    if got is not None:
-                        legs.append((j, "/legs", *got))
-                    j = max(j + 1, int(np.searchsorted(t, nxt[0])))
-            write.block(t_s, *values, extras=[*extras, *legs])
+                ts, rows = t.tolist(), hs.tolist()
+                for j in range(int(np.searchsorted(t, nxt[0])), len(ts)):   # the ticks before are not due
+                    if ts[j] >= nxt[0]:
+                        ns = due(ts[j], *rows[j])
+                        if ns is not None:
+                            got.append((j, ns))
+            if got:
+                tops = legs.tops(np.asarray(hs)[[j for j, _ in got]])
+                extras = [*extras, *((j, "/legs", ns, legs.encode_top(ns, top)) for (j, ns), top in zip(got, tops))]
+            write.block(t_s, *values, extras=extras)
 
         write_with_legs.__doc__ = write.__doc__
         if getattr(write, "block", None) is not None:   # the same /legs a block at a time
