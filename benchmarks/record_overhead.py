@@ -37,9 +37,12 @@ Usage::
                                          [--compression zstd|lz4|none]
     python benchmarks/record_overhead.py --run step-response [--json]
     python benchmarks/record_overhead.py --replay [--json]
+    python benchmarks/record_overhead.py --replay-blocks [--json]
 
 ``--replay`` measures the recorder alone (:func:`measure_replay`): recorded session values
-logged through a fresh recorder, CPU time of the logging thread per tick.
+logged through a fresh recorder, CPU time of the logging thread per tick;
+``--replay-blocks`` (:func:`measure_replay_blocks`) the same for the simulator's compiled
+blocks of ticks, the path a simulated ``pncli run`` takes.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ for _v in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_
     os.environ.setdefault(_v, "1")
 
 import argparse  # noqa: E402
+import copy  # noqa: E402
 import json  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -64,7 +68,8 @@ from pncli.experiments.session import Session  # noqa: E402
 from pncli.plant.params import load_rig  # noqa: E402
 from pncli.recorder import Recorder, open_record  # noqa: E402
 
-__all__ = ["NullRecorder", "TimedRecorder", "run_loop", "measure", "measure_run", "main"]
+__all__ = ["NullRecorder", "TimedRecorder", "run_loop", "measure", "measure_run", "measure_replay",
+           "measure_replay_blocks", "main"]
 
 _perf = time.perf_counter
 
@@ -334,6 +339,61 @@ def measure_replay(ticks: int = 1000, repeats: int = 7) -> dict:
             "runs_us_per_tick": [round(x, 1) for x in us], "ticks": len(captured), "repeats": repeats}
 
 
+def measure_replay_blocks(ticks: int = 3300, repeats: int = 7) -> dict:
+    """The recorder alone on the simulator's blocks: CPU time of this thread per tick.
+
+    As :func:`measure_replay`, for the path a simulated run takes: ``ticks`` ticks of the
+    session run as compiled blocks (:mod:`pncli.experiments.sim_block`), the platform
+    moving all the time (z 2 mm and roll 0.02 rad at 0.5 Hz, so that ``/legs`` is written
+    every 40 ms), captured once as the block writer's calls (``write.block``, ``/legs`` among
+    its extras); each repeat logs them through a fresh :class:`Recorder` and flushes.
+    """
+    rig, cp = load_rig(), load_controller()
+    meta = record_metadata(rig)
+    captured = []
+
+    class Capture(NullRecorder):
+        def tick_writer(self, messages):
+            def write(t_s, *values):   # the first tick (the controller starts in Python)
+                captured.append((t_s, copy.deepcopy(values), False))
+
+            def block(t_s, *values, extras=()):
+                captured.append((np.array(t_s), [None if v is None else tuple(np.array(a) for a in v)
+                                                 for v in values], True))
+            write.block = block
+            return write
+
+    def ref(t):
+        w = np.sin(np.pi * t)
+        return np.array([0.0, 0.0, 2e-3 * w, 0.02 * w, 0.0, 0.0])
+
+    backend = SimBackend(rig, seed=0)
+    session = Session(backend, PositionController(cp, backend.plant.geometry), Capture())
+    with backend:
+        session.first()
+        session.run(ticks, ref)
+    from pncli.experiments.session import TICK_MESSAGES as _TICK
+    per_tick, n = [], sum(len(t) if is_block else 1 for t, _, is_block in captured)
+    with tempfile.TemporaryDirectory() as d:
+        for r in range(repeats + 1):   # the first: caches, the kernels loaded
+            rec = Recorder(Path(d) / f"blocks{r}.mcap", meta, centre_height_m=meta["geometry"]["centre_height_m"])
+            write = rec.tick_writer(_TICK)
+            c0 = time.thread_time()
+            for t_s, values, is_block in captured:
+                if is_block:
+                    write.block(t_s, *values)
+                else:
+                    write(t_s, *values)
+            rec.flush()
+            per_tick.append((time.thread_time() - c0) / n)
+            legs = rec._slots.get("/legs", [0])[0]
+            rec.finish()
+    us = [1e6 * x for x in per_tick[1:]]
+    return {"recorder_cpu_us_per_tick": round(float(np.median(us)), 2),
+            "runs_us_per_tick": [round(x, 2) for x in us], "ticks": n, "blocks": sum(b for *_, b in captured),
+            "legs_messages": legs, "repeats": repeats}
+
+
 def main(argv=None) -> None:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -344,7 +404,15 @@ def main(argv=None) -> None:
     ap.add_argument("--run", metavar="EXPERIMENT", help="measure a whole pncli run instead")
     ap.add_argument("--replay", action="store_true",
                     help="the recorder alone on recorded session values (CPU time per tick)")
+    ap.add_argument("--replay-blocks", action="store_true",
+                    help="the recorder alone on the simulator's compiled blocks (CPU time per tick)")
     a = ap.parse_args(argv)
+    if a.replay_blocks:
+        res = measure_replay_blocks(repeats=a.repeats)
+        print(json.dumps(res) if a.json else
+              f"recorder alone, blocks: {res['recorder_cpu_us_per_tick']} us of CPU per tick ({res['ticks']} ticks, "
+              f"{res['legs_messages']} /legs)")
+        return
     if a.replay:
         res = measure_replay(min(a.ticks, 1000), a.repeats)
         print(json.dumps(res) if a.json else
