@@ -7,11 +7,12 @@ control.  Tolerances and accuracy against the DOP853 reference:
 docs/simulator-performance.md.
 
 The integrator calls the right-hand side at one call site only, so that its body
-(:func:`pncli.plant.rhs.rhs_eval`) is inlined once, with the constants that depend on
-the parameters only computed once per period (:func:`pncli.plant.rhs.rhs_constants`)
-and each stage written to one scratch row and copied to its own (a view per stage
-would cost two reference counts).  Its floating-point flags allow reassociation and
-contraction but keep NaN and Inf semantics (the step-size control must see a NaN error
+(:func:`pncli.plant.rhs.rhs_eval`, a function of its own that LLVM inlines: ``forceinline``)
+is inlined once, with the constants that depend on the parameters only computed once per
+period (:func:`pncli.plant.rhs.rhs_constants`) and each stage written to one scratch row
+and copied to its own (a view per stage would cost two reference counts).  Its
+floating-point flags (:data:`FLAGS`, those of :mod:`pncli.plant.rhs`) allow reassociation
+and contraction but keep NaN and Inf semantics (the step-size control must see a NaN error
 estimate as a rejection).
 """
 
@@ -19,15 +20,12 @@ import numpy as np
 from numba import njit
 
 from pncli.plant.layout import STATE_SCALE
-from pncli.plant.rhs import rhs_constants, rhs_eval, valve_switch
+from pncli.plant.rhs import FLAGS, rhs_constants, rhs_eval, valve_switch
 
 __all__ = ["RTOL", "ATOL", "FIRST_STEP_S", "FLAGS", "GAVE_UP", "dp54_period", "eval_at", "eval_stage"]
 
 #: The message of the ``RuntimeError`` :func:`dp54_period` raises when it cannot take a step.
 GAVE_UP = "plant integrator: step size underflow"
-
-#: Floating-point flags of the integrator (all fast-math flags except nnan and ninf).
-FLAGS = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 @njit(cache=True, fastmath=FLAGS, error_model="numpy", inline="always")
@@ -38,7 +36,7 @@ def eval_at(x, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, base, plat, L0, fing, ou
 
 @njit(cache=True, fastmath=FLAGS, error_model="numpy", inline="always")
 def eval_stage(x, tau, valve, fp0, fp1, fl0, fl1, Tp, prm, cst, base, plat, L0, fing, out, fl, ws):
-    """:func:`eval_at` given ``cst = rhs_constants(prm)``."""
+    """:func:`eval_at` given ``cst = rhs_constants(prm)`` (inlined in numba IR into the caller, a few lines)."""
     a = tau / Tp
     for i in range(6):
         fl[i] = fl0[i] + (fl1[i] - fl0[i]) * a
@@ -108,7 +106,7 @@ def dp54_period(x, nseg, seg_t, seg_v, Tp, fp0, fp1, fl0, fl1, prm, base, plat, 
     for s in range(nseg):
         t = seg_t[s]
         tb = seg_t[s + 1]
-        switched = 0
+        switched = np.int64(0)   # not the literal 0: valve_switch would be compiled for that type too
         for i in range(6):
             if have_k1 and seg_v[s, i] != valve[i]:
                 switched |= 1 << i

@@ -16,9 +16,19 @@ platform.  Wrenches and accelerations are scalars; the per-leg quantities betwee
 passes live in the workspace (:func:`make_workspace`), so an evaluation touches no
 reference count (docs/simulator-performance.md).
 
-:func:`rhs` is the callable form (Python, the reference integrator, tests);
-:func:`rhs_body` is inlined (numba IR) into its callers, :func:`rhs_eval` (the same with the
-parameter-only constants given) into the integrator's single call site.
+:func:`rhs` is the callable form (Python, the reference integrator, tests); :func:`rhs_body`
+is its body, inlined (numba IR) into its callers.  :func:`rhs_eval` (the same with the
+parameter-only constants given) and :func:`valve_switch` are compiled once, as functions of
+their own, with the integrator's flags (:data:`FLAGS`), and marked ``forceinline`` (LLVM's
+``alwaysinline``): LLVM inlines them into the integrator's single call site of each, where
+numba's reference-count pruning removes the increfs and decrefs of their array arguments
+(the same count of reference-count calls in ``dp54_period`` as with the body inlined in numba
+IR; an ordinary, not inlined, call cost about 0.2 us, more than half the body).  Inlining
+them in numba IR instead (``inline="always"``, until issue 16c) made numba copy and type the
+~300-line body inside ``dp54_period``: about 3 s more of a cold compile.  The small helpers of
+:mod:`pncli.plant.chamber`, :mod:`pncli.plant.friction` and :mod:`pncli.plant.platform` stay
+inlined in numba IR into :func:`rhs_eval` (and take its flags): as functions of their own they
+compiled no faster (one pipeline, wrapper and cache entry each).
 """
 
 import numpy as np
@@ -31,7 +41,11 @@ from pncli.plant.platform import (factor_mass_matrix, inertia_about_origin, pad_
                                   rotation_from_trig, rpy_rates, solve_factored)
 from pncli.pneumatics import R_GAS
 
-__all__ = ["rhs", "rhs_body", "rhs_constants", "rhs_eval", "valve_switch", "make_workspace", "WS_ROWS"]
+__all__ = ["FLAGS", "rhs", "rhs_body", "rhs_constants", "rhs_eval", "valve_switch", "make_workspace", "WS_ROWS"]
+
+#: Floating-point flags of the right-hand side and the integrator (all fast-math flags except
+#: nnan and ninf: the step-size control must see a NaN error estimate as a rejection).
+FLAGS = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 # rows of the workspace after J^T's six: per leg, the rod displacement and rate, m R / V,
 # the pressure, the Stribeck factor, the axial force
@@ -51,7 +65,7 @@ def make_workspace():
     return np.empty((WS_ROWS, 6))
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=FLAGS, error_model="numpy")
 def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
     """Time derivative of the state; fills ``out`` (NX,), returns the pad force (N).
 
@@ -66,12 +80,8 @@ def rhs(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
 
 @njit(inline="always")
 def rhs_body(x, valve, fpush, flink, prm, base, plat, L0, fing, out, ws):
-    """The body of :func:`rhs`, inlined (numba IR) into each caller; takes the caller's flags.
-
-    Inlining matters: an ordinary call cost about 0.2 us, more than half the body
-    (measured; the reference counting of its ~20 array arguments is the likely cause).
-    :func:`rhs_eval` with the constants of :func:`rhs_constants`.
-    """
+    """The body of :func:`rhs`, inlined (numba IR) into each caller: :func:`rhs_eval` with the
+    constants of :func:`rhs_constants` (those take the caller's flags; :func:`rhs_eval` has its own)."""
     return rhs_eval(x, valve, fpush, flink, prm, rhs_constants(prm), base, plat, L0, fing, out, ws)
 
 
@@ -85,9 +95,13 @@ def rhs_constants(prm):
     return port_constants(prm), 1.0 / prm[P.VS]
 
 
-@njit(inline="always")
+@njit(cache=True, fastmath=FLAGS, error_model="numpy", forceinline=True)
 def rhs_eval(x, valve, fpush, flink, prm, cst, base, plat, L0, fing, out, ws):
-    """:func:`rhs_body` given ``cst = rhs_constants(prm)`` (inlined; the caller's flags)."""
+    """:func:`rhs_body` given ``cst = rhs_constants(prm)``.
+
+    Compiled once with :data:`FLAGS`, and inlined by LLVM (``forceinline``) into the
+    integrator's single call site (the module docstring says why not in numba IR).
+    """
     pc, inv_vs = cst
     # one sine and cosine per angle, for the rotation and the roll-pitch-yaw rates
     cf, sf = np.cos(x[X.RPY]), np.sin(x[X.RPY])
@@ -214,9 +228,9 @@ def rhs_eval(x, valve, fpush, flink, prm, cst, base, plat, L0, fing, out, ws):
     return fpad
 
 
-@njit(inline="always")
+@njit(cache=True, fastmath=FLAGS, error_model="numpy", forceinline=True)
 def valve_switch(x, valve, switched, prm, cst, out, ws):
-    """The derivative ``out`` at ``x`` after the valves of bit mask ``switched`` changed (inlined).
+    """The derivative ``out`` at ``x`` after the valves of bit mask ``switched`` changed (inlined by LLVM, as :func:`rhs_eval`).
 
     ``out`` and ``ws`` must hold the last evaluation (:func:`rhs_eval`), at this ``x``.  A
     valve changes nothing but its chamber's port flows and temperature rate, so only
