@@ -103,11 +103,12 @@ def signals_deferred():
         return
     caught: list[int] = []
     old = {}
-    for sig in _DEFERRED:
-        handler = signal.getsignal(sig)
-        if callable(handler):
-            old[sig] = signal.signal(sig, lambda signum, frame: caught.append(signum))
     try:
+        for sig in _DEFERRED:   # in the try: a signal handled between two swaps still restores the first
+            handler = signal.getsignal(sig)
+            if callable(handler):
+                old[sig] = handler
+                signal.signal(sig, lambda signum, frame: caught.append(signum))
         yield
     finally:
         for sig, handler in old.items():

@@ -425,6 +425,86 @@ def test_sigint_never_tears_a_message_write(tmp_path):
         signal.signal(signal.SIGALRM, old)
 
 
+
+def _record_contents(path):
+    """(statistics, {topic: decoded messages}) of a finalised record, read by the ``mcap`` package."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        stats = reader.get_summary().statistics
+        got = {"/events": [], "/tf": []}
+        for m in reader.iter_decoded_messages():
+            got[m.channel.topic].append(m.decoded_message)
+    return stats, got
+
+
+def _log_interrupted(path, stop_at: int, drained: bool):
+    """Log 5 ticks (an event and a pose each; then, if ``drained``, write the ticks buffered, so that
+    the next event is a single message rather than one among buffered ticks), then a sixth with a
+    ``KeyboardInterrupt`` raised before the ``stop_at``-th bytecode run in the code that logs with
+    signals not held back (the logging methods, the MCAP file's single-message path, the generated
+    tick writers; 0: never).  Returns (bytecodes counted, interrupted, calls that returned)."""
+    from pncli.recorder import mcapfile, writer, writer_log
+
+    codes = {f.__code__ for f in (writer_log.MessageLog.log, writer_log.MessageLog.event,
+                                  writer_log.MessageLog.log_pose, writer.Recorder._put, writer.Recorder._log_one,
+                                  mcapfile.McapFile.add_one, mcapfile.frame_message)}
+    seen, done = [0], {"/events": 0, "/tf": 0}
+
+    def local(frame, event, arg):
+        if event == "opcode":
+            seen[0] += 1
+            if seen[0] == stop_at:
+                raise KeyboardInterrupt
+        return local
+
+    def trace(frame, event, arg):
+        if frame.f_code in codes or frame.f_code.co_filename == "<string>":   # "<string>": generated
+            frame.f_trace_opcodes = True
+            return local
+        return None
+
+    try:
+        with Recorder(path, {}, chunk_size=300) as rec:   # small chunks: the sixth tick writes one
+            for k in range(6):
+                if k == 5:
+                    if drained:
+                        rec.flush()
+                    sys.settrace(trace)
+                try:
+                    rec.log("/events", k * 0.01, text=str(k))
+                    done["/events"] += 1
+                    rec.log_pose(k * 0.01, np.full(6, k * 1e-3))
+                    done["/tf"] += 1
+                finally:
+                    sys.settrace(None)
+    except KeyboardInterrupt:
+        return seen[0], True, done
+    return seen[0], False, done
+
+
+@pytest.mark.parametrize("drained", [False, True], ids=["among-ticks", "single"])
+def test_an_interrupt_at_any_step_of_a_log_call_leaves_the_record_whole(tmp_path, drained):
+    """A ``KeyboardInterrupt`` before any bytecode of a ``log`` / ``log_pose`` call run with signals
+    not held back: the finalised record decodes completely, holds the messages logged before and
+    at most the one being logged, and its statistics and summary count exactly what it holds.
+    Stricter than a real signal, which CPython delivers at a few kinds of instruction only."""
+    total, interrupted, _ = _log_interrupted(tmp_path / "whole.mcap", 0, drained)
+    assert not interrupted and total > 100
+    for stop_at in range(1, total + 1):
+        path = tmp_path / f"at{stop_at}.mcap"
+        _, interrupted, done = _log_interrupted(path, stop_at, drained)
+        assert interrupted, stop_at
+        stats, got = _record_contents(path)
+        assert stats.message_count == len(got["/events"]) + len(got["/tf"]), stop_at
+        assert [m.message for m in got["/events"]] == [str(k) for k in range(len(got["/events"]))], stop_at
+        assert [m.translation.x for m in got["/tf"]] == [k * 1e-3 for k in range(len(got["/tf"]))], stop_at
+        for topic, n in done.items():
+            assert n <= len(got[topic]) <= n + 1, (stop_at, topic)
+        rd = open_record(path)
+        assert not rd.truncated and rd.status == "interrupted", stop_at
+        assert rd.summary["message_counts"] == {t: len(v) for t, v in got.items() if v}, stop_at
+        path.unlink()
+
 # -- the fast encoding (pncli.recorder.wire) against the protobuf runtime ---------------
 
 def _array_values(draw, length):

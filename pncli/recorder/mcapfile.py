@@ -16,6 +16,14 @@ immediately.  A failed write (a full disk: ``OSError``) is not raised: it is not
 so that the record stays what was written before, a prefix that ``pncli logs recover``
 makes whole.  The records are those of the MCAP specification; the ``mcap`` package
 serialises the ones written once (:mod:`mcap.records`).
+
+A single message (:meth:`McapFile.add_one`) is logged by one step, a list append, and
+everything that counts it (its offset in the chunk, the statistics, the chunk's time
+range) is derived from that list later, with SIGINT and SIGTERM held back
+(:func:`pncli.errors.signals_deferred`), as is every change of the chunk being filled
+and its hand-over: a ``KeyboardInterrupt`` can arrive between any two steps of plain
+Python, and one between "in the chunk" and "counted" would leave the statistics one
+message short of the data.
 """
 
 from __future__ import annotations
@@ -30,6 +38,8 @@ from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (Attachment, AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer, Header, Metadata,
                           MetadataIndex, Schema, Statistics, SummaryOffset)
+
+from pncli.errors import signals_deferred
 
 __all__ = ["McapFile", "MAGIC", "frame_message"]
 
@@ -83,7 +93,8 @@ class McapFile:
         self._parts: list[bytes] = []            # the chunk being filled
         self._size = 0
         self._index: list = []                   # (channel ids, log times, offsets) arrays of the chunk
-        self._one: list = []                     # (channel id, log time, offset) of single messages
+        self._one: list = []                     # (channel id, log time, record) of single messages, not yet in _parts
+        self._one_size = 0                       # their bytes (for when to write the chunk)
         self._chunk_indexes: list[ChunkIndex] = []
         self._attachment_indexes: list[AttachmentIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
@@ -142,43 +153,54 @@ class McapFile:
         """Message records (framed) for the chunk being filled: ``offsets`` where each starts in ``body``.
 
         The chunk being filled is written first if ``body`` would take it beyond ``chunk_size``.
+        The caller holds SIGINT and SIGTERM back (the recorder's batches are written so).
         """
+        self._settle_one()
         if self._size and self._size + len(body) > self.chunk_size:
             self.flush()
+        self._append(body, np.asarray(channel_ids, dtype=np.int64), np.asarray(log_times, dtype=np.int64),
+                     np.asarray(offsets, dtype=np.int64))
+        if self._size >= self.chunk_size:
+            self.flush()
+
+    def _append(self, body: bytes, cids, times, offsets) -> None:
+        """``body``'s records (channels ``cids``, log times ``times``, starting at ``offsets`` in
+        it) into the chunk being filled, after the definitions pending; counted."""
         if self._pending_defs:
             defs = b"".join(self._pending_defs)
             self._pending_defs = []
             self._parts.append(defs)
             self._size += len(defs)
         self._parts.append(body)
-        self._index.append((np.asarray(channel_ids, dtype=np.int64), np.asarray(log_times, dtype=np.int64),
-                            np.asarray(offsets, dtype=np.int64) + self._size))
+        self._index.append((cids, times, offsets + self._size))
         self._size += len(body)
-        if len(log_times):
-            lo, hi = int(log_times.min()), int(log_times.max())
+        if len(times):
+            lo, hi = int(times.min()), int(times.max())
             self._start = lo if self._start is None else min(self._start, lo)
             self._end = max(self._end, hi)
-            for cid, k in zip(*np.unique(channel_ids, return_counts=True)):
+            for cid, k in zip(*np.unique(cids, return_counts=True)):
                 self._counts[int(cid)] = self._counts.get(int(cid), 0) + int(k)
-        if self._size >= self.chunk_size:
-            self.flush()
 
     def add_one(self, channel_id: int, log_time: int, record: bytes) -> None:
-        """One framed message record (:func:`frame_message`) for the chunk being filled."""
-        if self._pending_defs:
-            defs = b"".join(self._pending_defs)
-            self._pending_defs = []
-            self._parts.append(defs)
-            self._size += len(defs)
-        self._one.append((channel_id, log_time, self._size))
-        self._parts.append(record)
-        self._size += len(record)
-        self._start = log_time if self._start is None else min(self._start, log_time)
-        if log_time > self._end:
-            self._end = log_time
-        self._counts[channel_id] = self._counts.get(channel_id, 0) + 1
-        if self._size >= self.chunk_size:
+        """One framed message record (:func:`frame_message`) for the chunk being filled.
+
+        The append to :attr:`_one` is the one step that logs it (the module docstring says why).
+        """
+        self._one.append((channel_id, log_time, record))
+        self._one_size += len(record)
+        if self._size + self._one_size >= self.chunk_size:
             self.flush()
+
+    def _settle_one(self) -> None:
+        """The single messages logged since the last call into the chunk being filled, in order
+        (called with SIGINT and SIGTERM held back)."""
+        if not self._one:
+            return
+        one, self._one, self._one_size = self._one, [], 0
+        c, t, records = zip(*one)
+        sizes = np.fromiter((len(r) for r in records), dtype=np.int64, count=len(records))
+        offsets = np.concatenate(([0], np.cumsum(sizes[:-1])))
+        self._append(b"".join(records), np.array(c, dtype=np.int64), np.array(t, dtype=np.int64), offsets)
 
     def flush(self) -> None:
         """Hand the chunk being filled (if it holds a message) to the compressing thread.
@@ -187,23 +209,27 @@ class McapFile:
         thread beside the caller (zstd releases the GIL: on a machine with a free core
         the compression costs the tick loop nothing); at most one chunk waits for it.
         """
-        if self._one:
-            c, t, o = zip(*self._one)
-            self._one = []
-            self._index.append((np.array(c, dtype=np.int64), np.array(t, dtype=np.int64),
-                                np.array(o, dtype=np.int64)))
-        if not self._index:
-            return
-        body = b"".join(self._parts)
-        cids = np.concatenate([c for c, _, _ in self._index])
-        times = np.concatenate([t for _, t, _ in self._index]).astype(np.uint64)
-        offs = np.concatenate([o for _, _, o in self._index]).astype(np.uint64)
-        self._parts, self._index, self._size = [], [], 0
-        self._chunks += 1
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="pncli-mcap-chunks", daemon=True)
-            self._thread.start()
-        self._jobs.put((body, cids, times, offs))
+        with signals_deferred():
+            self._settle_one()
+            if not self._index:
+                return
+            body = b"".join(self._parts)
+            cids = np.concatenate([c for c, _, _ in self._index])
+            times = np.concatenate([t for _, t, _ in self._index]).astype(np.uint64)
+            offs = np.concatenate([o for _, _, o in self._index]).astype(np.uint64)
+            self._parts, self._index, self._size = [], [], 0
+            self._chunks += 1
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="pncli-mcap-chunks", daemon=True)
+                self._thread.start()
+            self._jobs.put((body, cids, times, offs))
+
+    def message_counts(self) -> dict[str, int]:
+        """Topic -> messages in the file so far (those handed over by :meth:`flush`, and the chunk
+        being filled)."""
+        with signals_deferred():
+            self._settle_one()
+        return {self.channels[cid].topic: k for cid, k in self._counts.items() if k}
 
     def sync(self) -> None:
         """Wait until every chunk handed over is written."""

@@ -263,8 +263,8 @@ class Recorder(MessageLog):
         log = slot[1] or self._open(topic)
         if ns > self._last[0]:
             self._last[0] = ns
-        # count first, with no call before the write: a KeyboardInterrupt (raised only
-        # after a call returns) cannot fall between them
+        # the slot's count numbers the messages (their MCAP sequence); what the file holds is
+        # counted by the MCAP file itself, where the message is logged in one step
         slot[0] += 1
         log(data, ns)
 
@@ -316,9 +316,10 @@ class Recorder(MessageLog):
                 record["status"] = status
                 record["reason"] = str(reason)
                 record.setdefault("end_t_s", (self._last[0] - self._origin_ns) * 1e-9)
-                record.setdefault("message_counts", {t: s[0] for t, s in self._slots.items() if s[0]})
-                encoded = md.encode(record)
                 self._writer.flush()  # the last chunk goes before the summary record
+                # what the file holds, counted where a message is logged in one step (McapFile.add_one)
+                record.setdefault("message_counts", self._writer.message_counts())
+                encoded = md.encode(record)
                 self._writer.metadata("summary", encoded)
                 self._writer.finish()
                 done = self._writer.failure is None
