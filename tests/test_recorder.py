@@ -376,6 +376,17 @@ def test_sigint_finalises_with_status_interrupted(tmp_path):
     np.testing.assert_array_equal(seq, np.arange(len(seq)))  # nothing lost, even the last chunk
 
 
+def _record_contents(path):
+    """(statistics, {topic: decoded messages}) of a finalised record, read by the ``mcap`` package."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        stats = reader.get_summary().statistics
+        got = {"/events": [], "/tf": []}
+        for m in reader.iter_decoded_messages():
+            got[m.channel.topic].append(m.decoded_message)
+    return stats, got
+
+
 def test_sigint_never_tears_a_message_write(tmp_path):
     """A SIGINT arriving anywhere in a logging loop (also while the MCAP writer closes
     and writes one of many small chunks) never leaves a half-written message: the
@@ -406,12 +417,7 @@ def test_sigint_never_tears_a_message_write(tmp_path):
                 finally:
                     armed[0] = False
                     signal.setitimer(signal.ITIMER_REAL, 0)
-            with open(path, "rb") as f:
-                reader = make_reader(f, decoder_factories=[DecoderFactory()])
-                stats = reader.get_summary().statistics
-                got = {"/events": [], "/tf": []}
-                for m in reader.iter_decoded_messages():
-                    got[m.channel.topic].append(m.decoded_message)
+            stats, got = _record_contents(path)
             assert stats.message_count == len(got["/events"]) + len(got["/tf"])
             assert [m.message for m in got["/events"]] == [str(k) for k in range(len(got["/events"]))]
             assert [m.translation.x for m in got["/tf"]] == [k * 1e-3 for k in range(len(got["/tf"]))]
@@ -424,17 +430,6 @@ def test_sigint_never_tears_a_message_write(tmp_path):
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
 
-
-
-def _record_contents(path):
-    """(statistics, {topic: decoded messages}) of a finalised record, read by the ``mcap`` package."""
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        stats = reader.get_summary().statistics
-        got = {"/events": [], "/tf": []}
-        for m in reader.iter_decoded_messages():
-            got[m.channel.topic].append(m.decoded_message)
-    return stats, got
 
 
 def _log_interrupted(path, stop_at: int, drained: bool):
