@@ -25,7 +25,7 @@ numba's reference-count pruning removes the increfs and decrefs of their array a
 (the same count of reference-count calls in ``dp54_period`` as with the body inlined in numba
 IR; an ordinary, not inlined, call cost about 0.2 us, more than half the body).  Inlining
 them in numba IR instead (``inline="always"``, until issue 16c) made numba copy and type the
-~300-line body inside ``dp54_period``: about 3 s more of a cold compile.  The small helpers of
+~300-line body inside ``dp54_period``: 1.3-2 s more of a cold compile.  The small helpers of
 :mod:`pncli.plant.chamber`, :mod:`pncli.plant.friction` and :mod:`pncli.plant.platform` stay
 inlined in numba IR into :func:`rhs_eval` (and take its flags): as functions of their own they
 compiled no faster (one pipeline, wrapper and cache entry each).
