@@ -107,6 +107,22 @@ def test_one_rpy_convention_kernel_quaternions_and_scipy_agree():
     np.testing.assert_allclose(rpy_to_quat(*angles.T)[7], rpy_to_quat(*angles[7]), atol=0)
 
 
+def test_platform_joints_of_many_poses_are_rotated_and_raised(geometry, rng):
+    """platform_joints_into (the record writer's /legs): R(h) p + h[:3], raised by the offset, per pose."""
+    from pncli.kinematics._kernels import platform_joints_into
+    from pncli.kinematics.rotations import rpy_to_matrix
+
+    H = rng.normal(scale=[0.005, 0.005, 0.005, 0.1, 0.1, 0.1], size=(50, 6))
+    out = np.empty((50, 6, 3))
+    platform_joints_into(H, geometry.plat, 0.0046, out)
+    R = rpy_to_matrix(H[:, 3], H[:, 4], H[:, 5])
+    want = np.einsum("qab,ib->qia", R, geometry.plat) + (H[:, None, :3] + [0.0, 0.0, 0.0046])
+    np.testing.assert_allclose(out, want, atol=1e-15)
+    one = np.empty((1, 6, 3))
+    platform_joints_into(H[7:8], geometry.plat, 0.0046, one)
+    np.testing.assert_array_equal(one[0], out[7])   # a pose's joints do not depend on the others'
+
+
 def test_pivoted_solve_matches_lapack_and_flags_singular(geometry, rng):
     """The 6x6 solve of the Newton step (no LAPACK) against numpy's, on the Jacobians it meets."""
     from pncli.kinematics import _kernels as K

@@ -1,7 +1,8 @@
 """Numba kernels of the Stewart kinematics, shared by the plant and the controller.
 
 One implementation serves both: the simulated rig calls them inside its integrator,
-the controller calls them every sample for Newton-Raphson forward kinematics.
+the controller calls them every sample for Newton-Raphson forward kinematics (and the
+record writer :func:`platform_joints_into` for the legs it draws).
 Conventions: pose ``h = [x, y, z, phi, theta, psi]`` of the hand-vector origin (the
 compliance centre) in the base frame, metres and radians; roll-pitch-yaw with
 ``R = Rz(psi) @ Ry(theta) @ Rx(phi)``.
@@ -14,6 +15,7 @@ __all__ = [
     "rot_rpy",
     "rot_rpy_into",
     "leg_vectors_into",
+    "platform_joints_into",
     "twist_jacobian_into",
     "rpy_rate_matrix",
     "rpy_from_rot",
@@ -115,6 +117,22 @@ def leg_vectors_into(h, base, plat, R, L, n, r):
         n[i, 0] = dx / Li
         n[i, 1] = dy / Li
         n[i, 2] = dz / Li
+
+
+@njit(cache=True, nogil=True)
+def platform_joints_into(H, plat, z_offset, out):
+    """``out[q]`` (6, 3): the platform joints ``plat`` (6, 3, platform frame) in the base frame at
+    each pose ``H[q]`` (m, 6), the origin raised by ``z_offset`` (m), pose by pose (a pose's joints
+    do not depend on the poses beside it)."""
+    R = np.empty((3, 3))
+    for q in range(H.shape[0]):
+        rot_rpy_into(H[q, 3], H[q, 4], H[q, 5], R)
+        t0, t1, t2 = H[q, 0], H[q, 1], H[q, 2] + z_offset
+        for i in range(6):
+            p0, p1, p2 = plat[i, 0], plat[i, 1], plat[i, 2]
+            out[q, i, 0] = R[0, 0] * p0 + R[0, 1] * p1 + R[0, 2] * p2 + t0
+            out[q, i, 1] = R[1, 0] * p0 + R[1, 1] * p1 + R[1, 2] * p2 + t1
+            out[q, i, 2] = R[2, 0] * p0 + R[2, 1] * p1 + R[2, 2] * p2 + t2
 
 
 @njit(cache=True)

@@ -22,15 +22,13 @@ coordinates change, which :class:`LegsEncoder` writes into a prebuilt byte templ
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from pncli.recorder.scene import Geometry, hemisphere_wire
 from pncli.recorder.wire import _keyed
 
-__all__ = ["LEG_COLOURS", "LINKS", "static_scene", "LegsEncoder", "legs_message", "tops_kernel"]
+__all__ = ["LEG_COLOURS", "LINKS", "static_scene", "LegsEncoder", "legs_message"]
 
 LINKS = "abcdef"
 #: Leg colours a..f, RGB 0..255 (the same as ``pncli replay``).
@@ -172,9 +170,10 @@ class LegsEncoder:
 
     def tops(self, H) -> np.ndarray:
         """Platform joints in the base frame for each hand vector ``H[q]`` (m, 6), (m, 6, 3) m."""
+        from pncli.kinematics._kernels import platform_joints_into  # numba: loaded at the first legs, not at import
         H = np.ascontiguousarray(H, dtype=float).reshape(-1, 6)
         out = np.empty((len(H), 6, 3))
-        tops_kernel()(H, self._plat, self.centre, out)
+        platform_joints_into(H, self._plat, self.centre, out)
         return out
 
     def top(self, h) -> np.ndarray:
@@ -196,33 +195,3 @@ class LegsEncoder:
             head = self._heads[n] = b"\x12" + _varint(2 + n + self._fixed_len) + bytes((0x0A, n))
         return b"".join((head, stamp, self._ids, self._line_head, self._buf, self._colours))
 
-
-def _tops_py(H, plat, centre, out):
-    """``out[q]`` (6, 3): the platform joints ``plat`` (6, 3, platform frame) in the base frame for
-    the hand vector ``H[q]`` (``R = Rz(yaw) Ry(pitch) Rx(roll)``, origin raised by ``centre``),
-    pose by pose, so that a pose's joints do not depend on the poses beside it."""
-    for q in range(H.shape[0]):
-        x, y, z = H[q, 0], H[q, 1], H[q, 2] + centre
-        cr, sr, cp, sp = math.cos(H[q, 3]), math.sin(H[q, 3]), math.cos(H[q, 4]), math.sin(H[q, 4])
-        cy, sy = math.cos(H[q, 5]), math.sin(H[q, 5])
-        # the rows of R^T
-        a0, a1, a2 = cy * cp, sy * cp, -sp
-        b0, b1, b2 = cy * sp * sr - sy * cr, sy * sp * sr + cy * cr, cp * sr
-        c0, c1, c2 = cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr
-        for i in range(6):
-            px, py, pz = plat[i, 0], plat[i, 1], plat[i, 2]
-            out[q, i, 0] = px * a0 + py * b0 + pz * c0 + x
-            out[q, i, 1] = px * a1 + py * b1 + pz * c1 + y
-            out[q, i, 2] = px * a2 + py * b2 + pz * c2 + z
-
-
-_TOPS: list = []
-
-
-def tops_kernel():
-    """:func:`_tops_py` compiled (numba, cached on disk) at its first use: importing the recorder
-    does not import numba."""
-    if not _TOPS:
-        import numba
-        _TOPS.append(numba.njit(cache=True, nogil=True)(_tops_py))
-    return _TOPS[0]

@@ -30,11 +30,11 @@ from pncli.control.kernels import N_OUT
 from pncli.experiments.session import TICK_MESSAGES, Session, block_values
 from pncli.experiments.sim_block import BlockOutput
 from pncli.experiments.signals import Terminated
+from pncli.kinematics._kernels import platform_joints_into
 from pncli.kinematics.geometry import StewartGeometry
 from pncli.plant.params import load_rig
 from pncli.plant.rig import warm_up as warm_up_rig
 from pncli.recorder import Recorder
-from pncli.recorder.fox_scene import tops_kernel
 from pncli.samples import SensorSample
 
 __all__ = ["RunPool", "cores", "warm_up"]
@@ -69,7 +69,7 @@ def _warm_controller() -> None:
 def _warm_recorder() -> None:
     """Compile (or load) the recorder's kernels: a block of ticks of zeros, recorded and flushed, and
     the platform joints of ``/legs``."""
-    tops_kernel()(np.zeros((1, 6)), np.zeros((6, 3)), 0.0, np.empty((1, 6, 3)))
+    platform_joints_into(np.zeros((1, 6)), np.zeros((6, 3)), 0.0, np.empty((1, 6, 3)))
     n = 4
     z6 = np.zeros((n, 6))
     out = BlockOutput(ticks=n, status=0, controller=np.zeros((n, N_OUT, 6)), fk=np.zeros((n, 2)),
